@@ -1,0 +1,1 @@
+"""Online perception: Camera -> Detector -> Tracker -> PoseEstimator -> track windows -> Recognizer."""
