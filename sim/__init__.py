@@ -1,0 +1,1 @@
+"""The MuJoCo harness: world, avatars, sensors, motion generation."""
