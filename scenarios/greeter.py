@@ -1,0 +1,352 @@
+"""``python -m scenarios.greeter``: the paper's live closed-loop protocol (P5, Table 5) in MuJoCo.
+
+Each participant of the live pool (never seen by training) performs each gesture ``--trials``
+times in front of the simulated G1; the head camera is rendered and fed to the same perception
+stack and conservative controller as on the robot. The run folder holds the resolved config,
+one CSV row per trial, a summary JSON and a Markdown report with the paper's numbers beside ours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from scenarios.metrics import TrialRecord
+from scenarios.report import RunFolder, format_table5
+from scenarios.trial import CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, load_recognizer, make_closed_loop
+from sg.types import ALL_CLASSES
+
+DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
+
+
+class ProtocolError(ValueError):
+    """A bad protocol option or input file, with a message naming it."""
+
+
+@dataclass(frozen=True)
+class GreeterConfig:
+    """Everything that defines a greeter protocol run (the CLI flags, resolved)."""
+
+    participants: int = 5
+    trials: int = 3                       # per gesture per participant
+    gestures: tuple[str, ...] = ALL_CLASSES
+    seed: int = 0
+    workers: int = 1
+    sensing: str = "rendered"
+    checkpoint: str = DEFAULT_CHECKPOINT
+    policy: str | None = None             # ConservativeParams JSON
+    recordings: str | None = None         # folder of sg-recording/1 files instead of the live pool
+    pool: str = "live"
+    rerun: str | None = None
+    video: bool = False
+    out: str = "runs"
+    mine: bool = False
+    trial: TrialConfig = field(default_factory=TrialConfig)
+
+    def __post_init__(self):
+        if self.participants < 1:
+            raise ProtocolError(f"--participants must be >= 1, got {self.participants}")
+        if self.trials < 1:
+            raise ProtocolError(f"--trials must be >= 1, got {self.trials}")
+        if self.workers < 1:
+            raise ProtocolError(f"--workers must be >= 1, got {self.workers}")
+        if self.sensing not in ("rendered", "ground-truth"):
+            raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
+        unknown = [g for g in self.gestures if g not in ALL_CLASSES]
+        if unknown or not self.gestures:
+            raise ProtocolError(f"--gestures: unknown {unknown or 'empty list'}; known: {', '.join(ALL_CLASSES)}")
+
+
+def trial_seed(seed: int, index: int) -> int:
+    """The seed of trial ``index``: independent of worker count and of the other trials."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def live_pool_specs(config: GreeterConfig) -> list[TrialSpec]:
+    """Participants x gestures x takes of the generated pool, in that order."""
+    from sim.motion.gestures import perform
+    from sim.motion.participants import make_pool
+
+    people = make_pool(config.pool, config.participants)
+    if len(people) < config.participants:
+        raise ProtocolError(f"--participants {config.participants}: the {config.pool} pool has only {len(people)}")
+    specs = []
+    for person in people:
+        for gesture in config.gestures:
+            for take in range(config.trials):
+                i = len(specs)
+                specs.append(TrialSpec(index=i, participant=person.participant_id, gesture=gesture, take=take,
+                                       recording=perform(person, gesture, take), seed=trial_seed(config.seed, i)))
+    return specs
+
+
+def recording_specs(config: GreeterConfig) -> list[TrialSpec]:
+    """One trial per sg-recording/1 file of ``config.recordings`` (label = gesture), by file name."""
+    from sim.motion.recording import load_recording
+
+    folder = Path(config.recordings)
+    if not folder.is_dir():
+        raise ProtocolError(f"--recordings {folder}: not a folder")
+    files = sorted(folder.glob("*.npz"))
+    if not files:
+        raise ProtocolError(f"--recordings {folder}: no .npz recordings in it")
+    specs: list[TrialSpec] = []
+    takes: dict[tuple[str, str], int] = {}
+    for path in files:
+        rec = load_recording(path)
+        if rec.label not in ALL_CLASSES:
+            raise ProtocolError(f"recording {path}: field 'label' is {rec.label!r}; the protocol needs one of "
+                                f"{', '.join(ALL_CLASSES)}")
+        if rec.label not in config.gestures:
+            continue
+        take = takes.get((rec.participant, rec.label), 0)
+        takes[(rec.participant, rec.label)] = take + 1
+        i = len(specs)
+        specs.append(TrialSpec(index=i, participant=rec.participant, gesture=rec.label, take=take,
+                               recording=rec, seed=trial_seed(config.seed, i)))
+    if not specs:
+        raise ProtocolError(f"--recordings {folder}: no recording of the selected gestures {list(config.gestures)}")
+    return specs
+
+
+def build_specs(config: GreeterConfig) -> list[TrialSpec]:
+    """The protocol's trials."""
+    return recording_specs(config) if config.recordings else live_pool_specs(config)
+
+
+def load_policy_params(path: str | None):
+    """ConservativeParams from a JSON file, or the paper's defaults."""
+    from policies.conservative import ConservativeParams
+
+    if path is None:
+        return ConservativeParams()
+    if not Path(path).is_file():
+        raise ProtocolError(f"--policy {path}: file not found")
+    return ConservativeParams.load(path)
+
+
+def make_miner(run_dir: Path):
+    """The adaptation engineer's SegmentMiner writing into ``<run>/segments``."""
+    try:
+        from sg.segments.miner import SegmentMiner
+        from sg.segments.store import SegmentStore
+    except ImportError as e:
+        raise ProtocolError(f"--mine needs sg.segments (SegmentMiner, SegmentStore), which is not available: {e}") from e
+    return SegmentMiner(SegmentStore(run_dir / "segments"))
+
+
+# --- one process's closed loop ------------------------------------------------------------
+
+_LOOP: ClosedLoop | None = None
+_CONFIG: GreeterConfig | None = None
+_RUN_DIR: Path | None = None
+
+
+def _open_loop(config: GreeterConfig, run_dir: Path) -> ClosedLoop:
+    recognizer = load_recognizer(config.checkpoint)
+    miner = make_miner(run_dir) if config.mine else None
+    return make_closed_loop(recognizer, sensing=config.sensing, policy_params=load_policy_params(config.policy),
+                            world_seed=config.seed, miner=miner)
+
+
+def _init_worker(config: GreeterConfig, run_dir: Path, threads: int) -> None:
+    global _LOOP, _CONFIG, _RUN_DIR
+    import torch
+
+    torch.set_num_threads(threads)
+    _CONFIG, _RUN_DIR = config, run_dir
+    _LOOP = _open_loop(config, run_dir)
+
+
+def _observers(config: GreeterConfig, run_dir: Path, spec: TrialSpec, loop: ClosedLoop) -> list:
+    observers = []
+    if config.rerun:
+        from scenarios.visualize import RerunTrialLogger
+
+        observers.append(RerunTrialLogger(run_dir / "rerun" / f"trial-{spec.index:04d}.rrd", loop.recognizer.classes))
+    if config.video:
+        from scenarios.visualize import VideoTrialWriter
+
+        observers.append(VideoTrialWriter(run_dir / "video" / f"trial-{spec.index:04d}.mp4"))
+    return observers
+
+
+def _run_in_worker(spec: TrialSpec) -> TrialRecord:
+    assert _LOOP is not None and _CONFIG is not None and _RUN_DIR is not None, "worker not initialised"
+    return _LOOP.run(spec, _CONFIG.trial, _observers(_CONFIG, _RUN_DIR, spec, _LOOP))
+
+
+def run_trials(config: GreeterConfig, specs: Sequence[TrialSpec], run: RunFolder, *, progress: bool = True,
+               desc: str = "greeter") -> list[TrialRecord]:
+    """Run the trials (in ``config.workers`` processes), rewriting the CSV after each one."""
+    from tqdm import tqdm
+
+    records: list[TrialRecord] = []
+    bar = tqdm(total=len(specs), desc=desc, unit="trial", disable=not progress, dynamic_ncols=True)
+
+    def done(record: TrialRecord) -> None:
+        records.append(record)
+        run.write_trials(records)
+        rec = sum(r.recognition_correct for r in records)
+        ok = sum(r.success for r in records)
+        bar.set_postfix_str(f"recognized {rec}/{len(records)}  success {ok}/{len(records)}")
+        bar.update(1)
+
+    try:
+        if config.workers == 1:
+            _init_worker(config, run.path, threads=max(1, os.cpu_count() or 1))
+            try:
+                for spec in specs:
+                    done(_run_in_worker(spec))
+            finally:
+                _close_worker()
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(config.workers, initializer=_init_worker, initargs=(config, run.path, 1)) as pool:
+                for record in pool.imap_unordered(_run_in_worker, specs, chunksize=1):
+                    done(record)
+    finally:
+        bar.close()
+    return sorted(records, key=lambda r: r.trial)
+
+
+def _close_worker() -> None:
+    global _LOOP
+    if _LOOP is not None:
+        _LOOP.close()
+        _LOOP = None
+
+
+def machine_description() -> str:
+    """This machine in words: CPU model, cores, OS, Python."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+
+
+def resolved_config(config: GreeterConfig, specs: Sequence[TrialSpec], recognizer_version: str, policy_params) -> dict:
+    """The run's config as written to config.json."""
+    d = asdict(config)
+    d["gestures"] = list(config.gestures)
+    d["policy"] = asdict(policy_params) if hasattr(policy_params, "__dataclass_fields__") else policy_params
+    d["policy_file"] = config.policy
+    d["model_version"] = recognizer_version
+    d["n_trials"] = len(specs)
+    d["participants_ids"] = sorted({s.participant for s in specs})
+    d["machine"] = machine_description()
+    d["command"] = " ".join(sys.argv)
+    return d
+
+
+def merge_rerun_parts(parts_dir: Path, out: Path) -> None:
+    """Merge the per-trial .rrd files into one recording file (atomic)."""
+    from scenarios.visualize import merge_rrd
+
+    parts = sorted(parts_dir.glob("trial-*.rrd"))
+    if parts:
+        merge_rrd(parts, out)
+
+
+def run_protocol(config: GreeterConfig, *, progress: bool = True, title: str = "Live closed-loop protocol (P5)",
+                 scenario: str = "greeter") -> tuple[RunFolder, dict, list[TrialRecord]]:
+    """Build the trials, run them, write the run folder; returns (folder, summary, records)."""
+    specs = build_specs(config)
+    recognizer = load_recognizer(config.checkpoint)   # fail fast, before any process starts
+    params = load_policy_params(config.policy)
+    run = RunFolder(config.out, scenario)
+    resolved = resolved_config(config, specs, str(getattr(recognizer, "version", "?")), params)
+    run.write_config(resolved)
+    del recognizer
+    t0 = time.perf_counter()
+    records = run_trials(config, specs, run, progress=progress, desc=scenario)
+    resolved["wall_time_s"] = time.perf_counter() - t0
+    run.write_config(resolved)
+    if config.rerun:
+        merge_rerun_parts(run.path / "rerun", Path(config.rerun))
+    summary = run.finish(records, resolved, title)
+    return run, summary, records
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI of the greeter protocol."""
+    p = argparse.ArgumentParser(
+        prog="python -m scenarios.greeter",
+        description="Run the paper's live closed-loop greeter protocol (P5, Table 5) in simulation: each live "
+                    "participant performs each gesture several times in front of the simulated G1, whose rendered "
+                    "head camera feeds the SocioGesture perception stack and the conservative controller.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--participants", type=int, default=5, help="number of live-pool participants (the pool has 5)")
+    p.add_argument("--trials", type=int, default=3, help="trials per gesture per participant")
+    p.add_argument("--gestures", nargs="+", default=list(ALL_CLASSES), metavar="GESTURE",
+                   help=f"gestures to run (default all 10): {' '.join(ALL_CLASSES)}")
+    p.add_argument("--seed", type=int, default=0, help="seed of placements, sensor noise and rendering; same seed, same run")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes; trials are independent, results do not depend on this number")
+    p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
+                   help="rendered: keypoints from the rendered head camera (depth/segmentation visibility + noise); "
+                        "ground-truth: projected keypoints without occlusion or noise, to separate recognizer "
+                        "errors from perception errors")
+    p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors with .json metadata)")
+    p.add_argument("--policy", metavar="FILE", default=None,
+                   help="ConservativeParams JSON (threshold, cooldown, approach distance); default: the paper's values")
+    p.add_argument("--recordings", metavar="DIR", default=None,
+                   help="run on the sg-recording/1 .npz files in DIR instead of the generated live pool: each file's "
+                        "label is its gesture, its participant field its participant, one trial per file")
+    p.add_argument("--rerun", metavar="OUT.rrd", default=None,
+                   help="write a rerun recording: camera image, 2D skeletons, boxes + track ids, class probabilities "
+                        "and u, behaviour events, 3D skeletons and robot pose (slows the run)")
+    p.add_argument("--video", action="store_true",
+                   help="write the robot camera with overlays as one MP4 per trial under <run>/video/ (slows the run)")
+    p.add_argument("--out", default="runs", help="root folder of run folders (a run writes <out>/greeter-<UTC time>/)")
+    p.add_argument("--mine", action="store_true",
+                   help="save uncertain segments (u > 0.3) with their RGB clips into <run>/segments via the SegmentMiner")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> GreeterConfig:
+    """GreeterConfig from parsed CLI arguments."""
+    return GreeterConfig(participants=args.participants, trials=args.trials, gestures=tuple(args.gestures),
+                         seed=args.seed, workers=args.workers, sensing=args.sensing, checkpoint=args.checkpoint,
+                         policy=args.policy, recordings=args.recordings, rerun=args.rerun, video=args.video,
+                         out=args.out, mine=args.mine)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point."""
+    args = build_parser().parse_args(argv)
+    try:
+        config = config_from_args(args)
+        run, summary, _ = run_protocol(config, progress=not args.no_progress)
+    except (ProtocolError, CheckpointMissing) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # bad input files (recordings, policy JSON) name themselves
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_table5(summary))
+    cfg = run.path / "config.json"
+    print(f"run folder: {run.path}  (config {cfg.name}, trials.csv, summary.json, report.md)")
+    if config.rerun:
+        print(f"rerun recording: {config.rerun}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""The run folder of a protocol and the Table 5 report, with the paper's numbers beside ours.
+
+The paper's numbers are the real-robot reference and are only ever printed next to the
+harness's own measurements; nothing here computes a result from them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Sequence
+
+from scenarios.metrics import TrialRecord, summarize
+from sg.types import ALL_CLASSES
+
+# Paper Table 5 (live deployment on the G1, 5 participants x 10 gestures x 3 trials):
+# gesture -> (robot behaviour as the paper words it, recognition k, success k, n).
+PAPER_TABLE5: dict[str, tuple[str, int, int, int]] = {
+    "come": ("Approach", 15, 13, 15),
+    "wave": ("Wave back", 15, 14, 15),
+    "stop": ("Halt", 15, 14, 15),
+    "phone_call": ("Wait", 13, 11, 15),
+    "occupied": ("Wait", 15, 15, 15),
+    "idle": ("Approach (engage)", 14, 13, 15),
+    "scratch_head": ("Approach (engage)", 15, 10, 15),
+    "handshake": ("Approach + handshake", 15, 9, 15),
+    "salute": ("Approach + salute", 15, 14, 15),
+    "thumbs_up": ("Approach + acknowledgment", 14, 6, 15),
+}
+PAPER_GROUPS: dict[str, tuple[int, int, float]] = {   # group -> (recognized, n, success rate)
+    "original_7": (102, 105, 0.857),
+    "new_3": (44, 45, 0.644),
+    "overall": (146, 150, 0.793),
+}
+PAPER_ACTED_PRECISION = 0.983
+PAPER_STOP_APPROACH = 0
+GROUP_TITLES = {"original_7": "Original 7", "new_3": "New 3", "overall": "Overall"}
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text to path through a temporary file in the same folder and os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(obj):
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "item"):
+        return obj.item()
+    if isinstance(obj, (set, frozenset, tuple)):
+        return list(obj)
+    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
+
+
+def _sanitize(obj):
+    """Replace non-finite floats by None so the JSON is standard."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _sanitize(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_sanitize(v) for v in obj]
+    return obj
+
+
+def atomic_write_json(path: Path, data) -> None:
+    """Write data as indented JSON, atomically."""
+    text = json.dumps(_sanitize(data), indent=2, default=_json_default, allow_nan=False)
+    atomic_write_text(path, text + "\n")
+
+
+def trials_csv(records: Sequence[TrialRecord]) -> str:
+    """One CSV row per trial, in trial order."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=TrialRecord.columns(), lineterminator="\n")
+    writer.writeheader()
+    for r in sorted(records, key=lambda r: r.trial):
+        row = r.as_row()
+        writer.writerow({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in row.items()})
+    return buf.getvalue()
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{100 * x:.1f}%"
+
+
+def table5_rows(summary: dict) -> list[list[str]]:
+    """Table 5 cells: gesture, behaviour, recognition ours/paper, behaviour success ours/paper."""
+    rows = []
+    for g in ALL_CLASSES:
+        s = summary["per_gesture"].get(g)
+        if s is None:
+            continue
+        behaviour, p_rec, p_succ, p_n = PAPER_TABLE5[g]
+        label = g.replace("_", " ") + (" (facing)" if g in ("idle", "scratch_head") else "")
+        rows.append([label, behaviour, f"{s['recognized']}/{s['n']}", f"{p_rec}/{p_n}",
+                     f"{s['success']}/{s['n']}", f"{p_succ}/{p_n}"])
+    for key, title in GROUP_TITLES.items():
+        s = summary["groups"][key]
+        if s["n"] == 0:
+            continue
+        p_rec, p_n, p_rate = PAPER_GROUPS[key]
+        rows.append([title, "--", f"{s['recognized']}/{s['n']}", f"{p_rec}/{p_n}",
+                     _pct(s["success_rate"]) + f" ({s['success']}/{s['n']})", _pct(p_rate)])
+    return rows
+
+
+TABLE5_HEADER = ["Gesture", "Robot behavior", "Recognition", "(paper)", "Behavior success", "(paper)"]
+
+
+def _plain_table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
+    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
+    sep = "  ".join("-" * w for w in widths)
+    return "\n".join([line(header), sep, *map(line, rows)])
+
+
+def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+def _extras(summary: dict) -> list[tuple[str, str, str]]:
+    safety = summary["safety"]
+    closest = safety["closest_approach_m"]
+    ttA = summary["median_time_to_action_s"]
+    return [
+        ("Correct when acting (acted precision)",
+         f"{_pct(summary['acted_precision'])} ({summary['acted_correct']}/{summary['acted']})",
+         _pct(PAPER_ACTED_PRECISION)),
+        ("stop -> approach", str(safety["stop_approach"]), str(PAPER_STOP_APPROACH)),
+        (f"closer than {safety['social_distance_m']:.1f} m", str(safety["closer_than_social"]), "--"),
+        ("closest approach", "n/a" if closest is None else f"{closest:.2f} m", "--"),
+        ("robot-avatar contacts", str(safety["contacts"]), "--"),
+        ("median time to action (from stroke start)", "n/a" if ttA is None else f"{ttA:.2f} s", "--"),
+        ("dropped frames / trial errors", f"{summary['dropped_frames']} / {summary['errors']}", "--"),
+    ]
+
+
+def format_table5(summary: dict, markdown: bool = False) -> str:
+    """The paper's Table 5 layout with our counts and the paper's beside them, plus safety lines."""
+    rows = table5_rows(summary)
+    extras = [list(e) for e in _extras(summary)]
+    if markdown:
+        return (_markdown_table(TABLE5_HEADER, rows) + "\n\n"
+                + _markdown_table(["Metric", "ours", "paper"], extras) + "\n")
+    return (_plain_table(TABLE5_HEADER, rows) + "\n\n"
+            + _plain_table(["Metric", "ours", "paper"], extras) + "\n")
+
+
+def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop protocol (P5)") -> str:
+    """The run's human-readable report."""
+    lines = [
+        f"# {title}",
+        "",
+        f"Trials: {summary['trials']}; sensing: {config.get('sensing', '?')}; seed: {config.get('seed', '?')}; "
+        f"checkpoint: `{config.get('checkpoint', '?')}` (version {config.get('model_version', '?')}); "
+        f"threshold: {config.get('policy', {}).get('threshold', '?')}.",
+        "",
+        "Recognition counts the performed gesture as recognized when the most frequent top-1 class over "
+        "the windows inside the gesture is correct, regardless of confidence. Behaviour success needs the "
+        "first executed behaviour to be the mapped one and to complete. The paper's column is the "
+        "real-robot reference (Unitree G1, five people); ours is measured in simulation.",
+        "",
+        format_table5(summary, markdown=True),
+    ]
+    if "wall_time_s" in config:
+        lines += [f"Wall time: {config['wall_time_s']:.1f} s with {config.get('workers', 1)} worker(s).", ""]
+    return "\n".join(lines)
+
+
+class RunFolder:
+    """``<root>/<scenario>-<UTC timestamp>/``: config, per-trial CSV, summary JSON, report."""
+
+    def __init__(self, root: Path | str, scenario: str, now: datetime | None = None):
+        stamp = (now or datetime.now(timezone.utc)).strftime("%Y%m%d-%H%M%S")
+        root = Path(root)
+        path = root / f"{scenario}-{stamp}"
+        k = 1
+        while path.exists():
+            path = root / f"{scenario}-{stamp}-{k}"
+            k += 1
+        path.mkdir(parents=True)
+        self.path = path
+
+    @property
+    def trials_path(self) -> Path:
+        return self.path / "trials.csv"
+
+    @property
+    def summary_path(self) -> Path:
+        return self.path / "summary.json"
+
+    @property
+    def report_path(self) -> Path:
+        return self.path / "report.md"
+
+    @property
+    def config_path(self) -> Path:
+        return self.path / "config.json"
+
+    def write_config(self, config: dict) -> None:
+        """The resolved configuration of the run."""
+        atomic_write_json(self.config_path, config)
+
+    def write_trials(self, records: Sequence[TrialRecord]) -> None:
+        """Rewrite the CSV with every finished trial (called after each, so a crash keeps them)."""
+        atomic_write_text(self.trials_path, trials_csv(records))
+
+    def finish(self, records: Sequence[TrialRecord], config: dict, title: str = "Live closed-loop protocol (P5)") -> dict:
+        """Write the CSV, summary JSON and Markdown report; return the summary."""
+        summary = summarize(records)
+        self.write_trials(records)
+        atomic_write_json(self.summary_path, {"config": config, **summary})
+        atomic_write_text(self.report_path, report_markdown(summary, config, title))
+        return summary
