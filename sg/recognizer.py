@@ -1,0 +1,97 @@
+"""Online gesture recognizer (contract D): windows of tracked people in, predictions with u out.
+
+All windows of a frame go through ONE batched forward pass; features come from
+``sg.features.encode`` (the same function training uses) and u from ``sg.uncertainty``.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from sg.checkpoint import load_model
+from sg.features import FeatureConfig, encode
+from sg.model import DualStreamGCN
+from sg.skeleton import BodyHandLayout, get_layout
+from sg.types import Prediction, Window
+from sg.uncertainty import UncertaintyWeights, uncertainty
+
+
+class RecognizerInputError(ValueError):
+    """A window handed to the recognizer is malformed; the message names the window and field."""
+
+
+def window_arrays(windows: Sequence[Window], layout: BodyHandLayout, T: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate windows and stack them into (N,T,Jb,3), (N,T,42,3), (N,T,3) float32 arrays."""
+    shapes = {"body": (T, layout.body.num_joints, 3), "hands": (T, layout.hands.num_joints, 3), "face": (T, 3)}
+    out: dict[str, list[np.ndarray]] = {k: [] for k in shapes}
+    for i, w in enumerate(windows):
+        for name, shape in shapes.items():
+            arr = np.asarray(getattr(w, name), dtype=np.float32)
+            where = f"window {i} (track {w.track_id}) field {name!r}"
+            if arr.shape != shape:
+                raise RecognizerInputError(f"{where}: expected shape {shape}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise RecognizerInputError(f"{where}: contains NaN or infinite values")
+            conf = arr[..., -1]
+            if conf.min() < 0.0 or conf.max() > 1.0:
+                raise RecognizerInputError(f"{where}: confidence outside [0, 1] (min {conf.min():.3g}, max {conf.max():.3g})")
+            out[name].append(arr)
+    return tuple(np.stack(out[k]) for k in ("body", "hands", "face"))  # type: ignore[return-value]
+
+
+class Recognizer:
+    """The deployed dual-stream model behind a window -> Prediction interface."""
+
+    def __init__(self, model: DualStreamGCN, classes: Sequence[str], *, window: int = 16, stride: int = 8,
+                 version: str = "untracked", metadata: dict | None = None,
+                 feature_config: FeatureConfig = FeatureConfig(),
+                 weights: UncertaintyWeights = UncertaintyWeights()):
+        if len(classes) != model.num_classes:
+            raise ValueError(f"Recognizer: {len(classes)} class names for a {model.num_classes}-class model")
+        self.model = model.eval()
+        self.classes: tuple[str, ...] = tuple(classes)
+        self.layout: BodyHandLayout = get_layout(model.config.layout)
+        self.window = int(window)
+        self.stride = int(stride)
+        self.version = version
+        self.metadata = dict(metadata or {})
+        self.feature_config = feature_config
+        self.weights = weights
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, expected_layout: str | None = None,
+                        weights: UncertaintyWeights = UncertaintyWeights()) -> "Recognizer":
+        """Load a checkpoint written by ``sg.train`` (refuses corrupt files and other layouts)."""
+        model, meta = load_model(path, expected_layout)
+        return cls(model, meta["classes"], window=int(meta.get("window", 16)), stride=int(meta.get("stride", 8)),
+                   version=meta["weights_sha256"][:12], metadata=meta,
+                   feature_config=FeatureConfig(**meta.get("feature_config", {})), weights=weights)
+
+    def predict(self, windows: Sequence[Window]) -> list[Prediction]:
+        """Classify all windows in one batched forward pass."""
+        if len(windows) == 0:
+            return []
+        body, hands, face = window_arrays(windows, self.layout, self.window)
+        probs = self.predict_arrays(body, hands, face)
+        mean_conf = np.concatenate([body[..., 2].reshape(len(windows), -1), hands[..., 2].reshape(len(windows), -1)],
+                                   axis=1).mean(axis=1)
+        u, terms = uncertainty(*probs, mean_conf, self.weights)
+        return [
+            Prediction(track_id=w.track_id, classes=self.classes, fused=probs[0][i], body=probs[1][i],
+                       hand=probs[2][i], u=float(u[i]), u_terms=tuple(float(x) for x in terms[i]), t=float(w.t_end))
+            for i, w in enumerate(windows)
+        ]
+
+    def predict_arrays(self, body: np.ndarray, hands: np.ndarray, face: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Raw pixel arrays (N,T,Jb,3), (N,T,42,3), (N,T,3) -> fused, body, hand softmax (N, K) each."""
+        with torch.inference_mode():
+            feats = encode(torch.from_numpy(np.ascontiguousarray(body, np.float32)),
+                           torch.from_numpy(np.ascontiguousarray(hands, np.float32)),
+                           torch.from_numpy(np.ascontiguousarray(face, np.float32)), self.layout, self.feature_config)
+            logits = self.model(*feats)
+            return tuple(torch.softmax(x.float(), dim=-1).numpy().astype(np.float32) for x in logits)  # type: ignore[return-value]
