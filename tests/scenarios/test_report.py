@@ -1,0 +1,62 @@
+"""Table 5 layout, run folder files and atomic CSV rewrites."""
+
+import csv
+import json
+from datetime import datetime, timezone
+
+import numpy as np
+
+from scenarios.metrics import WindowScore, score_trial
+from scenarios.report import PAPER_TABLE5, RunFolder, format_table5
+from scenarios.metrics import summarize
+from sg.types import ALL_CLASSES, Behavior
+
+
+def record(i, gesture, recognized, action):
+    probs = np.full(len(ALL_CLASSES), 0.01, np.float32)
+    probs[ALL_CLASSES.index(recognized)] = 0.91
+    return score_trial(trial=i, participant="live-1", gesture=gesture, take=0, distance_m=2.3, facing=0.0,
+                       stroke=(1.0, 2.0), windows=[WindowScore(1.2, 1.7, probs, ALL_CLASSES)],
+                       actions=[(1.8, action)] if action else [], first_action_completed=True, min_distance_m=1.05,
+                       contacts=0, dropped_frames=0, duration_s=4.0, sensing="rendered")
+
+
+def test_table5_shows_ours_beside_the_paper():
+    records = [record(0, "come", "come", Behavior.APPROACH), record(1, "thumbs_up", "wave", None)]
+    text = format_table5(summarize(records))
+    come = next(line for line in text.splitlines() if line.startswith("come"))
+    assert "1/1" in come and "15/15" in come and "13/15" in come
+    thumbs = next(line for line in text.splitlines() if line.startswith("thumbs up"))
+    assert "0/1" in thumbs and "14/15" in thumbs and "6/15" in thumbs
+    overall = next(line for line in text.splitlines() if line.startswith("Overall"))
+    assert "1/2" in overall and "146/150" in overall and "79.3%" in overall and "50.0% (1/2)" in overall
+    assert "stop -> approach" in text
+    md = format_table5(summarize(records), markdown=True)
+    assert md.startswith("| Gesture |") and "| come | Approach | 1/1 | 15/15 | 1/1 | 13/15 |" in md
+
+
+def test_paper_reference_matches_paper_totals():
+    assert sum(v[1] for v in PAPER_TABLE5.values()) == 146
+    assert sum(v[3] for v in PAPER_TABLE5.values()) == 150
+    assert round(100 * sum(v[2] for v in PAPER_TABLE5.values()) / 150, 1) == 79.3
+
+
+def test_run_folder_writes_all_files(tmp_path):
+    now = datetime(2026, 12, 12, 1, 2, 3, tzinfo=timezone.utc)
+    run = RunFolder(tmp_path, "greeter", now=now)
+    assert run.path.name == "greeter-20261212-010203"
+    assert RunFolder(tmp_path, "greeter", now=now).path.name == "greeter-20261212-010203-1"
+    records = [record(1, "wave", "wave", Behavior.WAVE_BACK), record(0, "stop", "stop", Behavior.HALT)]
+    run.write_config({"seed": 3})
+    run.write_trials(records[:1])   # a crash here would leave one finished trial on disk
+    with open(run.trials_path) as f:
+        assert [r["gesture"] for r in csv.DictReader(f)] == ["wave"]
+    summary = run.finish(records, {"seed": 3, "sensing": "rendered"})
+    with open(run.trials_path) as f:
+        rows = list(csv.DictReader(f))
+    assert [r["trial"] for r in rows] == ["0", "1"]
+    assert rows[0]["first_action"] == "halt" and rows[0]["success"] == "True"
+    data = json.loads(run.summary_path.read_text())
+    assert data["config"]["seed"] == 3 and data["groups"]["overall"]["success"] == 2 == summary["groups"]["overall"]["success"]
+    assert "| stop | Halt | 1/1 | 15/15 | 1/1 | 14/15 |" in run.report_path.read_text()
+    assert not [p for p in run.path.iterdir() if p.name.startswith(".")]   # no temp files left
