@@ -293,17 +293,18 @@ def distance_from_depth(depth: np.ndarray, xyxy: np.ndarray, keypoints: np.ndarr
     Returns nan when fewer than ``MIN_DEPTH_PIXELS`` valid depth pixels are found.
     """
     h, w = depth.shape[:2]
+    x1, y1, x2, y2 = (float(v) for v in xyxy)
     samples: list[np.ndarray] = []
     if keypoints is not None:
         torso = keypoints[[5, 6, 11, 12]]  # shoulders and hips
         for x, y, c in torso:
-            if c >= min_conf and 0 <= x < w and 0 <= y < h:
+            # a keypoint outside its own box is a pose failure; its depth would be the background's
+            if c >= min_conf and max(0.0, x1) <= x < min(w, x2) and max(0.0, y1) <= y < min(h, y2):
                 xi, yi = int(x), int(y)
                 samples.append(depth[max(0, yi - 2):yi + 3, max(0, xi - 2):xi + 3].ravel())
     values = np.concatenate(samples) if samples else np.zeros(0, np.float32)
     values = values[np.isfinite(values) & (values > 0)]
     if values.size < MIN_DEPTH_PIXELS:
-        x1, y1, x2, y2 = (float(v) for v in xyxy)
         bw, bh = x2 - x1, y2 - y1
         cx1, cx2 = int(max(0, x1 + 0.25 * bw)), int(min(w, x2 - 0.25 * bw))
         cy1, cy2 = int(max(0, y1 + 0.2 * bh)), int(min(h, y1 + 0.6 * bh))

@@ -1,0 +1,143 @@
+"""RTMW ONNX pose: 1.25 padding, aspect fix, affine crop, normalisation, colour order, SimCC decoding."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime")
+torch = pytest.importorskip("torch")
+
+from sg.hardware.face import face_pose_from_keypoints  # noqa: E402
+from sg.hardware.onnx_detector import ModelFileError  # noqa: E402
+from sg.hardware.onnx_pose import OnnxPoseConfig, OnnxPoseEstimator, box_to_center_scale, decode_simcc  # noqa: E402
+from sg.skeleton import FACE_LEFT_EYE_OUTER, FACE_MOUTH_LEFT, FACE_MOUTH_RIGHT, FACE_NOSE_TIP, FACE_RIGHT_EYE_OUTER  # noqa: E402
+from sg.types import Frame, Track  # noqa: E402
+
+IN_W, IN_H, K = 192, 256, 133
+RNG = np.random.default_rng(3)
+BINS_X = RNG.integers(0, IN_W * 2, K)
+BINS_Y = RNG.integers(0, IN_H * 2, K)
+BINS_X[:3], BINS_Y[:3] = (0, IN_W, 2 * IN_W - 2), (0, IN_H, 2 * IN_H - 2)  # corner, centre, far corner
+
+
+class FakeRtmw(torch.nn.Module):
+    """SimCC outputs one-hot at fixed bins; the peak height is 0.5 + 0.1 * (normalised R at the crop centre)."""
+
+    def __init__(self):
+        super().__init__()
+        sx = torch.zeros(1, K, IN_W * 2)
+        sy = torch.zeros(1, K, IN_H * 2)
+        sx[0, torch.arange(K), torch.as_tensor(BINS_X)] = 1.0
+        sy[0, torch.arange(K), torch.as_tensor(BINS_Y)] = 1.0
+        self.register_buffer("sx", sx)
+        self.register_buffer("sy", sy)
+
+    def forward(self, x):
+        v = (0.5 + 0.1 * x[:, 0, IN_H // 2, IN_W // 2]).reshape(-1, 1, 1)
+        return self.sx * v, self.sy * v
+
+
+@pytest.fixture(scope="module")
+def rtmw_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rtmw") / "rtmw.onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(FakeRtmw(), torch.zeros(2, 3, IN_H, IN_W), str(path), dynamo=False, input_names=["input"],
+                          output_names=["simcc_x", "simcc_y"], dynamic_axes={"input": {0: "n"}, "simcc_x": {0: "n"}, "simcc_y": {0: "n"}})
+    return path
+
+
+def red_frame(depth: np.ndarray | None = None) -> Frame:
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[..., 0] = 255
+    return Frame(rgb=rgb, t=1.5, index=7, depth=depth)
+
+
+def test_box_padding_and_aspect_fix():
+    center, scale = box_to_center_scale(np.array([100, 50, 200, 350]), 0.75)
+    np.testing.assert_allclose(center, [150, 200])
+    np.testing.assert_allclose(scale, [281.25, 375.0])  # 1.25 x (100, 300), then width enlarged to 0.75 * h
+    _, wide = box_to_center_scale(np.array([0, 0, 400, 100]), 0.75)
+    np.testing.assert_allclose(wide, [500.0, 500.0 / 0.75])  # height enlarged, never shrunk
+
+
+def test_simcc_decoding_takes_argmax_over_split_ratio():
+    sx = np.full((1, 2, 8), -1.0)
+    sy = np.full((1, 2, 6), -1.0)
+    sx[0, 0, 5], sy[0, 0, 3] = 0.8, 0.6
+    sx[0, 1, 1], sy[0, 1, 0] = -0.2, -0.4
+    locs, conf = decode_simcc(sx, sy, 2.0)
+    np.testing.assert_allclose(locs[0], [[2.5, 1.5], [0.5, 0.0]])
+    np.testing.assert_allclose(conf[0], [0.7, 0.0])  # mean of the maxima, clipped to [0, 1]
+
+
+def test_pose_keypoints_land_at_known_image_positions(rtmw_path):
+    est = OnnxPoseEstimator(OnnxPoseConfig(model_path=str(rtmw_path)))
+    assert est.input_size == (IN_W, IN_H)
+    tracks = [Track(3, np.array([100, 50, 200, 350], np.float32), 0.9), Track(8, np.array([400, 100, 500, 400], np.float32), 0.8)]
+    poses = est.estimate(red_frame(), tracks)
+    assert [p.track_id for p in poses] == [3, 8]
+    kp = poses[0].keypoints
+    assert kp.shape == (133, 3) and kp.dtype == np.float32
+    # crop (0, 0) -> region corner; crop centre -> box centre; scale (281.25, 375) around (150, 200)
+    np.testing.assert_allclose(kp[0, :2], [150 - 140.625, 200 - 187.5], atol=1e-3)
+    np.testing.assert_allclose(kp[1, :2], [150, 200], atol=1e-3)
+    np.testing.assert_allclose(kp[2, :2], [150 - 140.625 + 281.25 * (IN_W - 1) / IN_W, 200 - 187.5 + 375 * (IN_H - 1) / IN_H], atol=1e-3)
+    expected = np.stack([BINS_X / 2 / IN_W * 281.25 + 150 - 140.625, BINS_Y / 2 / IN_H * 375 + 200 - 187.5], axis=1)
+    np.testing.assert_allclose(kp[:, :2], expected, atol=1e-3)
+    np.testing.assert_allclose(poses[1].keypoints[1, :2], [450, 250], atol=1e-3)
+    np.testing.assert_array_equal(poses[0].xyxy, tracks[0].xyxy)
+
+
+def test_pose_normalises_rgb_with_rgb_mean_std(rtmw_path):
+    rgb_pose = OnnxPoseEstimator(OnnxPoseConfig(model_path=str(rtmw_path))).estimate(red_frame(), [Track(1, np.array([100, 50, 200, 350], np.float32), 1.0)])[0]
+    # red pixel fed as R: (255 - 123.675) / 58.395 = 2.2489 -> peak 0.7249
+    np.testing.assert_allclose(rgb_pose.keypoints[:, 2], 0.5 + 0.1 * (255 - 123.675) / 58.395, atol=1e-4)
+    bgr_pose = OnnxPoseEstimator(OnnxPoseConfig(model_path=str(rtmw_path), color_order="bgr")).estimate(red_frame(), [Track(1, np.array([100, 50, 200, 350], np.float32), 1.0)])[0]
+    np.testing.assert_allclose(bgr_pose.keypoints[:, 2], 0.5 + 0.1 * (0 - 123.675) / 58.395, atol=1e-4)
+
+
+def test_distance_comes_from_depth_when_present_else_box_height(rtmw_path):
+    est = OnnxPoseEstimator(OnnxPoseConfig(model_path=str(rtmw_path)))
+    box = np.array([100, 50, 200, 350], np.float32)
+    depth = np.full((480, 640), 6.0, np.float32)
+    depth[50:350, 100:200] = 2.25
+    with_depth = est.estimate(red_frame(depth), [Track(1, box, 1.0)])[0]
+    assert with_depth.distance == pytest.approx(2.25)
+    no_depth = est.estimate(red_frame(), [Track(1, box, 1.0)])[0]
+    focal = 240 / np.tan(np.radians(42.5) / 2)
+    assert no_depth.distance == pytest.approx(focal * 1.7 / 300, rel=1e-4)
+
+
+def test_no_tracks_gives_no_poses(rtmw_path):
+    assert OnnxPoseEstimator(OnnxPoseConfig(model_path=str(rtmw_path))).estimate(red_frame(), []) == []
+
+
+def test_missing_pose_model_says_where_to_get_one(tmp_path):
+    with pytest.raises(ModelFileError, match="end2end.onnx"):
+        OnnxPoseEstimator(OnnxPoseConfig(model_path=str(tmp_path / "absent.onnx")))
+
+
+def _face(nose_dx: float, nose_dy: float, conf: float = 0.9) -> np.ndarray:
+    kp = np.zeros((133, 3), np.float32)
+    kp[FACE_RIGHT_EYE_OUTER] = (90, 100, conf)   # subject's right eye at image left (facing the camera)
+    kp[FACE_LEFT_EYE_OUTER] = (110, 100, conf)
+    kp[FACE_MOUTH_RIGHT] = (94, 120, conf)
+    kp[FACE_MOUTH_LEFT] = (106, 120, conf)
+    kp[FACE_NOSE_TIP] = (100 + nose_dx, 100 + 0.55 * 20 + nose_dy, conf)
+    return kp
+
+
+def test_face_pose_is_zero_for_a_frontal_face_and_signed_when_turned():
+    yaw, pitch, conf = face_pose_from_keypoints(_face(0, 0))
+    assert abs(yaw) < 1e-6 and abs(pitch) < 1e-6 and conf == pytest.approx(0.9)
+    assert face_pose_from_keypoints(_face(5, 0))[0] == pytest.approx(0.5)   # nose toward the subject's left eye
+    assert face_pose_from_keypoints(_face(-30, 0))[0] == -1.0               # clipped
+    assert face_pose_from_keypoints(_face(0, 5))[1] > 0                       # nose lower: looking down
+
+
+def test_face_pose_of_an_unseen_face_is_unknown():
+    assert face_pose_from_keypoints(np.zeros((133, 3), np.float32)) == (0.0, 0.0, 0.0)
