@@ -120,6 +120,7 @@ def run_trial(
     actions: list[tuple[float, Behavior]] = []
     last_action_t = -math.inf
     first_done = False
+    interrupted = False
     first_done_t = math.nan
     dropped = 0
     min_distance = float(world.person_distance(0))
@@ -158,6 +159,8 @@ def run_trial(
         now = float(world.t) - t0
 
         if actions and not first_done:
+            if len(actions) > 1:
+                interrupted = True   # another command (e.g. a safety HALT) cut the first behaviour short
             state = world.robot.state()
             if not state.busy and not state.moving:
                 first_done = True
@@ -174,7 +177,7 @@ def run_trial(
 
     if miner is not None:
         miner.flush(float(world.t))
-    completed = first_done and (actions[0][1] not in APPROACHING_BEHAVIORS or min_distance >= SOCIAL_DISTANCE_M)
+    completed = first_done and not interrupted and (actions[0][1] not in APPROACHING_BEHAVIORS or min_distance >= SOCIAL_DISTANCE_M)
     record = score_trial(
         trial=spec.index, participant=spec.participant, gesture=spec.gesture, take=spec.take,
         distance_m=distance, facing=spec.facing, stroke=stroke, windows=windows, actions=actions,

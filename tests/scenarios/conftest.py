@@ -1,0 +1,171 @@
+"""Test doubles for the closed loop: a scripted recognizer and a small kinematic world.
+
+The scripted recognizer makes the controller act on demand (the adversarial case for safety
+tests); the kinematic world lets the trial loop's termination and scoring be tested in
+milliseconds, without MuJoCo. Real-world tests use ``sim.world.World``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import pytest
+
+from sg.robot import SOCIAL_DISTANCE_M
+from sg.skeleton import HRI_LAYOUT
+from sg.types import ALL_CLASSES, Behavior, Command, Detections, Frame, PersonPose, Prediction, RobotState
+
+
+class ScriptedRecognizer:
+    """Recognizer stand-in: ``script(t_end, track_id) -> (label, p)`` decides every prediction."""
+
+    def __init__(self, script: Callable[[float, int], tuple[str, float]], classes=ALL_CLASSES):
+        self.classes = tuple(classes)
+        self.layout = HRI_LAYOUT
+        self.window = 16
+        self.stride = 8
+        self.version = "scripted"
+        self.script = script
+        self.calls = 0
+
+    def predict(self, windows):
+        self.calls += 1
+        out = []
+        for w in windows:
+            label, p = self.script(float(w.t_end), int(w.track_id))
+            probs = np.full(len(self.classes), (1.0 - p) / (len(self.classes) - 1), np.float32)
+            probs[self.classes.index(label)] = p
+            out.append(Prediction(w.track_id, self.classes, probs, probs.copy(), probs.copy(), 0.1, (0.1, 0.0, 0.1),
+                                  float(w.t_end)))
+        return out
+
+
+@pytest.fixture
+def scripted():
+    """Factory of scripted recognizers."""
+    return ScriptedRecognizer
+
+
+# --- a kinematic world with the contract-C surface -------------------------------------------------------
+
+
+@dataclass
+class _Config:
+    fps: float = 30.0
+
+
+class KinematicRobot:
+    """Approaches at 0.5 m/s and stops at ``stop_at``; arm behaviours keep it busy for a while."""
+
+    SPEED = 0.5
+    ARM_S = {Behavior.WAVE_BACK: 1.0, Behavior.WAIT: 0.5, Behavior.HALT: 0.0}
+
+    def __init__(self, world):
+        self.world = world
+        self.reset()
+
+    def reset(self):
+        self.x = 0.0
+        self.behavior = Behavior.NONE
+        self.goal_x = None
+        self.busy_until = -1.0
+        self.executed: list[Command] = []
+
+    def execute(self, command: Command):
+        self.executed.append(command)
+        self.behavior = command.behavior
+        if command.behavior in (Behavior.APPROACH, Behavior.HANDSHAKE, Behavior.SALUTE, Behavior.ACKNOWLEDGE):
+            self.goal_x = self.world.person_x - max(command.stop_at, SOCIAL_DISTANCE_M)
+        else:
+            self.goal_x = None
+            self.busy_until = self.world.t + self.ARM_S.get(command.behavior, 0.5)
+
+    def advance(self, dt):
+        if self.goal_x is not None:
+            self.x = min(self.goal_x, self.x + self.SPEED * dt)
+            if self.x >= self.goal_x - 1e-9:
+                self.goal_x = None
+
+    def state(self):
+        moving = self.goal_x is not None
+        return RobotState(t=self.world.t, busy=moving or self.world.t < self.busy_until, moving=moving,
+                          behavior=self.behavior, base_xy=(self.x, 0.0))
+
+
+class KinematicWorld:
+    """One person standing at ``distance`` straight ahead; boxes and keypoints from a fixed layout."""
+
+    def __init__(self, drop_every: int = 0):
+        self.config = _Config()
+        self.t = 0.0
+        self.people = []
+        self.person_x = 2.0
+        self.robot = KinematicRobot(self)
+        self.camera = self
+        self.detector = self
+        self.pose_estimator = self
+        self._index = 0
+        self.drop_every = drop_every
+        self.closed = False
+
+    def reset(self, people, seed=None):
+        self.people = list(people)
+        self.person_x = float(people[0].distance)
+        self.t = 0.0
+        self._index = 0
+        self.robot.reset()
+
+    def step(self):
+        dt = 1.0 / self.config.fps
+        self.t = round(self.t + dt, 9)
+        self.robot.advance(dt)
+
+    def person_distance(self, i):
+        return self.person_x - self.robot.x
+
+    def min_person_distance(self):
+        return self.person_distance(0)
+
+    def contacts(self):
+        return 0
+
+    def keypoints_3d(self, i):
+        return np.zeros((133, 3), np.float32)
+
+    def close(self):
+        self.closed = True
+
+    # camera / detector / pose estimator
+    def read(self):
+        self._index += 1
+        if self.drop_every and self._index % self.drop_every == 0:
+            raise TimeoutError("no frame")
+        return Frame(np.zeros((480, 640, 3), np.uint8), self.t, self._index)
+
+    def _box(self):
+        h = 300.0 / self.person_distance(0)
+        return np.array([300 - h / 4, 240 - h / 2, 340 + h / 4, 240 + h / 2], np.float32)
+
+    def detect(self, frame):
+        return Detections(self._box()[None], np.array([0.9], np.float32))
+
+    def estimate(self, frame, tracks):
+        rng = np.random.default_rng(frame.index)
+        out = []
+        for tr in tracks:
+            kp = np.zeros((133, 3), np.float32)
+            kp[:, 0] = 320 + rng.normal(0, 1, 133)
+            kp[:, 1] = 240 + rng.normal(0, 1, 133)
+            kp[:, 2] = 0.9
+            out.append(PersonPose(tr.track_id, kp, np.array([0.0, 0.0, 0.95], np.float32), tr.xyxy,
+                                  distance=self.person_distance(0)))
+        return out
+
+
+@pytest.fixture
+def kinematic_world():
+    """Factory of kinematic worlds."""
+    return KinematicWorld
