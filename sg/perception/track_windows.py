@@ -77,22 +77,21 @@ class TrackWindows:
         A frame whose time does not advance (a frozen camera repeating itself) is ignored.
         """
         cfg = self.config
+        observed = [self._sanitise(pose) for pose in poses]
+        seen = [tid for tid, _, _, _ in observed]
+        if len(set(seen)) != len(seen):
+            raise ValueError(f"PersonPose: a track appears twice in one frame (track ids {seen})")
         if self._t_last is None:
             self._t0, periods = float(t), 1
         else:
             periods = int(round((float(t) - self._t0) * cfg.fps)) - self._tick
             if periods <= 0:
                 return []
-        if self._t_last is not None:
             self._tick += periods
         self._t_last = float(t)
 
-        seen: set[int] = set()
-        for pose in poses:
-            if pose.track_id in seen:
-                raise ValueError(f"PersonPose: track {pose.track_id} appears twice in one frame")
-            seen.add(pose.track_id)
-            self._add(pose, float(t), periods)
+        for tid, body, hands, face in observed:
+            self._add(tid, body, hands, face, float(t), periods)
         for tid in [tid for tid in self._buffers if tid not in seen]:
             buf = self._buffers[tid]
             if t - buf.last_seen > cfg.max_gap_s:
@@ -103,13 +102,14 @@ class TrackWindows:
         prev_tick = self._tick - periods
         if self._tick // cfg.stride == prev_tick // cfg.stride:
             return []
-        return [w for tid in sorted(seen) if (w := self._window(tid, float(t), image_size)) is not None]
+        return [w for tid in sorted(set(seen)) if (w := self._window(tid, float(t), image_size)) is not None]
 
     def forget(self, track_id: int) -> None:
         """Drop one track's buffer."""
         self._buffers.pop(track_id, None)
 
-    def _add(self, pose: PersonPose, t: float, periods: int) -> None:
+    def _sanitise(self, pose: PersonPose) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """Check shapes; replace non-finite values by 0 and clip confidences to [0, 1]."""
         kp = np.asarray(pose.keypoints, dtype=np.float32)
         if kp.shape != (NUM_WHOLEBODY, 3):
             raise ValueError(f"PersonPose.keypoints: expected shape (133, 3), got {kp.shape} (track {pose.track_id})")
@@ -119,12 +119,16 @@ class TrackWindows:
         kp = np.where(np.isfinite(kp), kp, 0.0).astype(np.float32)
         kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
         face = np.where(np.isfinite(face), face, 0.0).astype(np.float32)
+        face[2] = np.clip(face[2], 0.0, 1.0)
         body, hands = split_wholebody(kp, self.config.layout)
-        buf = self._buffers.get(pose.track_id)
+        return int(pose.track_id), body, hands, face
+
+    def _add(self, track_id: int, body: np.ndarray, hands: np.ndarray, face: np.ndarray, t: float, periods: int) -> None:
+        buf = self._buffers.get(track_id)
         if buf is None or t - buf.last_seen > self.config.max_gap_s:
             n = self.config.window
             buf = _Buffer(deque(maxlen=n), deque(maxlen=n), deque(maxlen=n), t)
-            self._buffers[pose.track_id] = buf
+            self._buffers[track_id] = buf
         else:
             self._fill(buf, periods - 1)
         buf.body.append(body)
