@@ -1,0 +1,304 @@
+"""Perception traces: what the controller saw, frame by frame, in full-mode greeter trials.
+
+A trace file (``.npz``, ``format = "sg-traces/1"``) holds one participant pool's trials, each
+recorded in the MuJoCo world through the perception stack with a robot that never acts, so the
+fast mode of ``SocioGesture/Greeter-v0`` can replay them and simulate the robot's own motion.
+
+Per frame (F frames, trials concatenated; times on each trial's own clock, 0 at its start):
+``trial`` int32 (which trial), ``t`` seconds, ``visible`` bool (the target person is tracked),
+``has_pred`` bool, ``fused`` / ``body`` / ``hand`` (F, K) float32 latest prediction, ``u`` and
+``u_terms`` (F, 3), ``pred_t`` seconds (time of the latest prediction, nan before the first),
+``confident`` int32 (class index of perception's latest confident label, -1 for none),
+``face_present`` bool (perception's face EMA after hysteresis), ``face_score`` float32 (that
+EMA value, so other hysteresis thresholds can be replayed exactly), ``distance`` float32 perceived metres (nan when
+unknown), ``true_distance`` float32 ground-truth metres, ``xyxy`` (F, 4) box pixels,
+``track_id`` int32 (-1 when not visible), ``in_stroke`` bool (ground truth: the gesture stroke).
+Per trial (N): ``start`` int64 first frame, ``length`` int64, ``gesture``, ``participant`` str,
+``take`` int64, ``facing`` float32 radians (0 = facing the robot), ``distance0`` float32,
+``stroke`` (N, 2) float32 seconds, ``duration`` float32 (recording length, seconds).
+Scalars: ``classes``, ``fps``, ``pool``, ``image_size`` (width, height), ``meta`` JSON.
+
+``python -m scenarios.env.traces --pool lab --out data/traces/lab.npz`` records one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "sg-traces/1"
+
+
+class TraceError(ValueError):
+    """A trace file is missing, malformed or inconsistent."""
+
+
+@dataclass(frozen=True)
+class TraceSet:
+    """All recorded trials of one pool (see the module docstring for every field)."""
+
+    classes: tuple[str, ...]
+    fps: float
+    pool: str
+    frames: dict[str, np.ndarray]   # per-frame arrays, keys FRAME_FIELDS
+    trials: dict[str, np.ndarray]   # per-trial arrays, keys TRIAL_FIELDS
+    image_size: tuple[int, int] = (640, 480)
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def num_trials(self) -> int:
+        """Number of recorded trials."""
+        return int(self.trials["start"].shape[0])
+
+    @property
+    def num_frames(self) -> int:
+        """Number of frames over all trials."""
+        return int(self.frames["t"].shape[0])
+
+    def trial_frames(self, index: int) -> dict[str, np.ndarray]:
+        """The per-frame arrays of one trial (views; do not modify)."""
+        s = int(self.trials["start"][index])
+        n = int(self.trials["length"][index])
+        return {k: v[s:s + n] for k, v in self.frames.items()}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write atomically as ``sg-traces/1``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {f"frame_{k}": v for k, v in self.frames.items()}
+        payload.update({f"trial_{k}": v for k, v in self.trials.items()})
+        payload.update(
+            format=np.array(FORMAT), classes=np.array(self.classes), fps=np.array(self.fps),
+            pool=np.array(self.pool), image_size=np.array(self.image_size, np.int64),
+            meta=np.array(json.dumps(self.meta, sort_keys=True)),
+        )
+        fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp.npz", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(fh, **payload)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "TraceSet":
+        """Read and validate a trace file; raises ``TraceError`` naming the file and field."""
+        path = Path(path)
+        if not path.is_file():
+            raise TraceError(f"{path}: no such trace file (record one with "
+                             f"`python -m scenarios.env.traces --pool lab --out {path}`)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as exc:  # a truncated or foreign file: name it instead of a zip trace
+            raise TraceError(f"{path}: not a readable .npz trace file ({exc})") from exc
+        for key in ("format", "classes", "fps", "pool", "image_size", "meta"):
+            if key not in data:
+                raise TraceError(f"{path}: missing field {key!r}")
+        if str(data["format"]) != FORMAT:
+            raise TraceError(f"{path}: field 'format' is {str(data['format'])!r}, expected {FORMAT!r}")
+        try:
+            meta = json.loads(str(data["meta"]))
+        except json.JSONDecodeError as exc:
+            raise TraceError(f"{path}: field 'meta' is not JSON ({exc})") from exc
+        traces = cls(
+            classes=tuple(str(c) for c in data["classes"].tolist()),
+            fps=float(data["fps"]),
+            pool=str(data["pool"]),
+            frames={k: data[f"frame_{k}"] for k in FRAME_FIELDS if f"frame_{k}" in data},
+            trials={k: data[f"trial_{k}"] for k in TRIAL_FIELDS if f"trial_{k}" in data},
+            image_size=tuple(int(v) for v in data["image_size"].tolist()),
+            meta=meta,
+        )
+        validate(traces, source=str(path))
+        return traces
+
+
+# name -> (dtype kind, trailing shape; "K" = number of classes)
+FRAME_FIELDS: dict[str, tuple[str, tuple]] = {
+    "trial": ("i", ()), "t": ("f", ()), "visible": ("b", ()), "has_pred": ("b", ()),
+    "fused": ("f", ("K",)), "body": ("f", ("K",)), "hand": ("f", ("K",)),
+    "u": ("f", ()), "u_terms": ("f", (3,)), "pred_t": ("f", ()), "confident": ("i", ()),
+    "face_present": ("b", ()), "face_score": ("f", ()),
+    "distance": ("f", ()), "true_distance": ("f", ()), "xyxy": ("f", (4,)),
+    "track_id": ("i", ()), "in_stroke": ("b", ()),
+}
+TRIAL_FIELDS: dict[str, tuple[str, tuple]] = {
+    "start": ("i", ()), "length": ("i", ()), "gesture": ("U", ()), "participant": ("U", ()),
+    "take": ("i", ()), "facing": ("f", ()), "distance0": ("f", ()), "stroke": ("f", (2,)),
+    "duration": ("f", ()),
+}
+
+
+def validate(traces: TraceSet, source: str = "<traces>") -> None:
+    """Check shapes, dtypes, value ranges and trial bookkeeping; raise ``TraceError``."""
+    k = len(traces.classes)
+    if k < 2:
+        raise TraceError(f"{source}: field 'classes' needs at least 2 classes, got {traces.classes}")
+    if not (np.isfinite(traces.fps) and 1.0 <= traces.fps <= 1000.0):
+        raise TraceError(f"{source}: field 'fps' must be in [1, 1000], got {traces.fps}")
+    for group, spec, arrays in (("frame", FRAME_FIELDS, traces.frames), ("trial", TRIAL_FIELDS, traces.trials)):
+        length = None
+        for name, (kind, tail) in spec.items():
+            if name not in arrays:
+                raise TraceError(f"{source}: missing field '{group}_{name}'")
+            a = arrays[name]
+            want = tuple(k if d == "K" else d for d in tail)
+            ok_kind = a.dtype.kind == kind or (kind == "i" and a.dtype.kind == "u")
+            if not ok_kind or a.shape[1:] != want:
+                raise TraceError(f"{source}: field '{group}_{name}' has dtype {a.dtype} shape {a.shape}, "
+                                 f"expected kind {kind!r} and shape (n, {', '.join(map(str, want))})")
+            if length is None:
+                length = a.shape[0]
+            elif a.shape[0] != length:
+                raise TraceError(f"{source}: field '{group}_{name}' has {a.shape[0]} rows, expected {length}")
+    f, tr = traces.frames, traces.trials
+    for name in ("fused", "body", "hand", "u", "u_terms"):
+        a = f[name]
+        if not np.all(np.isfinite(a)) or a.min(initial=0) < -1e-6 or a.max(initial=0) > 1 + 1e-6:
+            raise TraceError(f"{source}: field 'frame_{name}' must hold finite values in [0, 1]")
+    if not np.all(np.isfinite(f["true_distance"])) or f["true_distance"].min(initial=1) < 0:
+        raise TraceError(f"{source}: field 'frame_true_distance' must be finite and >= 0")
+    n_frames = f["t"].shape[0]
+    ends = tr["start"] + tr["length"]
+    if tr["start"].shape[0] == 0:
+        raise TraceError(f"{source}: the file holds no trials")
+    if np.any(tr["length"] < 1) or tr["start"][0] != 0 or np.any(tr["start"][1:] != ends[:-1]) or ends[-1] != n_frames:
+        raise TraceError(f"{source}: fields 'trial_start'/'trial_length' do not tile the {n_frames} frames")
+    expected_trial = np.repeat(np.arange(tr["start"].shape[0]), tr["length"])
+    if not np.array_equal(f["trial"], expected_trial):
+        raise TraceError(f"{source}: field 'frame_trial' disagrees with 'trial_start'/'trial_length'")
+    unknown = sorted(set(tr["gesture"].tolist()) - set(traces.classes))
+    if unknown:
+        raise TraceError(f"{source}: field 'trial_gesture' holds classes {unknown} not in 'classes'")
+
+
+class TraceBuilder:
+    """Accumulates recorded trials frame by frame and builds a ``TraceSet``."""
+
+    def __init__(self, classes: tuple[str, ...], fps: float, pool: str,
+                 image_size: tuple[int, int] = (640, 480), meta: dict | None = None):
+        self.classes, self.fps, self.pool = tuple(classes), float(fps), pool
+        self.image_size, self.meta = tuple(image_size), dict(meta or {})
+        self._frames: dict[str, list] = {k: [] for k in FRAME_FIELDS}
+        self._trials: dict[str, list] = {k: [] for k in TRIAL_FIELDS}
+        self._open: list[dict] = []
+
+    def begin_trial(self, *, gesture: str, participant: str, take: int, facing: float,
+                    distance0: float, stroke: tuple[float, float], duration: float) -> None:
+        """Start a new trial; frames added next belong to it."""
+        self._close_trial()
+        self._trials["gesture"].append(gesture)
+        self._trials["participant"].append(participant)
+        self._trials["take"].append(int(take))
+        self._trials["facing"].append(float(facing))
+        self._trials["distance0"].append(float(distance0))
+        self._trials["stroke"].append(np.asarray(stroke, np.float32))
+        self._trials["duration"].append(float(duration))
+        self._trials["start"].append(len(self._frames["t"]))
+        self._open = [None]
+
+    def add_frame(self, **values) -> None:
+        """Append one frame; ``values`` holds every FRAME_FIELDS name except ``trial``."""
+        if not self._open:
+            raise RuntimeError("begin_trial() before add_frame()")
+        values["trial"] = len(self._trials["start"]) - 1
+        missing = set(FRAME_FIELDS) - set(values)
+        if missing:
+            raise KeyError(f"add_frame: missing fields {sorted(missing)}")
+        for name in FRAME_FIELDS:
+            self._frames[name].append(values[name])
+
+    def _close_trial(self) -> None:
+        if self._open:
+            self._trials["length"].append(len(self._frames["t"]) - self._trials["start"][-1])
+            self._open = []
+
+    def build(self) -> TraceSet:
+        """Finish the open trial and return the validated trace set."""
+        self._close_trial()
+        dtypes = {"i": np.int64, "f": np.float32, "b": bool}
+        k = len(self.classes)
+        frames = {}
+        for name, (kind, tail) in FRAME_FIELDS.items():
+            shape = tuple(k if d == "K" else d for d in tail)
+            rows = self._frames[name]
+            frames[name] = (np.asarray(rows, dtypes[kind]).reshape((len(rows),) + shape)
+                            if rows else np.zeros((0,) + shape, dtypes[kind]))
+        frames["trial"] = frames["trial"].astype(np.int32)
+        for name in ("track_id", "confident"):
+            frames[name] = frames[name].astype(np.int32)
+        trials = {}
+        for name, (kind, tail) in TRIAL_FIELDS.items():
+            rows = self._trials[name]
+            if kind == "U":
+                trials[name] = np.asarray(rows, dtype=str) if rows else np.zeros((0,), "U1")
+            else:
+                trials[name] = np.asarray(rows, dtypes[kind]).reshape((len(rows),) + tail)
+        traces = TraceSet(self.classes, self.fps, self.pool, frames, trials, self.image_size, self.meta)
+        validate(traces, source=f"<{self.pool} traces>")
+        return traces
+
+
+def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None = None,
+                     participants: int = 2, takes: int = 1, seed: int = 0, fps: float = 30.0,
+                     confidence: tuple[float, float] = (0.45, 0.98), pool: str = "synthetic") -> TraceSet:
+    """Traces from a simple generative model of the recognizer, for tests (not a measurement).
+
+    Each trial: 1 s idle lead-in, a 2 s stroke, 1 s tail, recorded 6.5 s; a window every 8
+    frames whose fused probabilities peak on the gesture (inside the stroke, with a peak drawn
+    uniformly from ``confidence``) or on ``idle`` (outside); the face turns present after ~0.5 s.
+    """
+    rng = np.random.default_rng(seed)
+    gestures = tuple(gestures or classes)
+    k = len(classes)
+    idle = classes.index("idle") if "idle" in classes else 0
+    builder = TraceBuilder(classes, fps, pool, meta={"generator": "synthetic_traces", "seed": seed, "window": 16})
+    lead, stroke_s, tail, record_s = 1.0, 2.0, 1.0, 6.5
+    for person in range(participants):
+        for gesture in gestures:
+            for take in range(takes):
+                d0 = float(rng.uniform(2.0, 2.5))
+                peak = float(rng.uniform(*confidence))
+                builder.begin_trial(gesture=gesture, participant=f"S{person:02d}", take=take, facing=0.0,
+                                    distance0=d0, stroke=(lead, lead + stroke_s), duration=lead + stroke_s + tail)
+                g = classes.index(gesture)
+                face_ema, pred, pred_t = 0.0, None, math.nan
+                for i in range(int(record_s * fps)):
+                    t = i / fps
+                    if i >= 15 and (i - 15) % 8 == 0:
+                        centre = t - 7.5 / fps
+                        top, p_top = (g, peak) if lead <= centre <= lead + stroke_s else (idle, 0.9)
+                        noise = rng.dirichlet(np.ones(k))
+                        fused = (1 - p_top) * noise
+                        fused[top] += p_top
+                        body = 0.8 * fused + 0.2 * rng.dirichlet(np.ones(k))
+                        hand = 0.8 * fused + 0.2 * rng.dirichlet(np.ones(k))
+                        ent = float(-(fused * np.log(fused + 1e-12)).sum() / np.log(k))
+                        terms = (ent, 0.1, 0.1)
+                        pred = (fused, body, hand, 0.5 * ent + 0.3 * 0.1 + 0.2 * 0.1, terms)
+                        pred_t = t
+                    face_ema += (1 - math.exp(-1 / fps / 0.2)) * (0.95 - face_ema)
+                    builder.add_frame(
+                        t=t, visible=True, has_pred=pred is not None,
+                        fused=pred[0] if pred else np.zeros(k), body=pred[1] if pred else np.zeros(k),
+                        hand=pred[2] if pred else np.zeros(k), u=pred[3] if pred else 0.0,
+                        u_terms=pred[4] if pred else (0.0, 0.0, 0.0), pred_t=pred_t,
+                        confident=int(np.argmax(pred[0])) if pred and pred[0].max() >= 0.7 else -1,
+                        face_present=face_ema > 0.6, face_score=face_ema,
+                        distance=d0 + float(rng.normal(0, 0.03)), true_distance=d0,
+                        xyxy=(280.0, 100.0, 360.0, 400.0), track_id=1,
+                        in_stroke=lead <= t <= lead + stroke_s,
+                    )
+    return builder.build()
