@@ -1,0 +1,264 @@
+"""Avatars: a human body with volume, built from mocap bodies and driven by a recording.
+
+Each avatar is ~50 mocap bodies (capsules per bone including 16 finger bones per hand, a torso
+box, a head ellipsoid with hair, palms, feet and an optional phone). Sizes come from the
+recording's median bone lengths, colours from ``meta["appearance"]``. The world writes the
+mocap poses every frame from the avatar's 133 keypoints in the world frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from sg import skeleton as sk
+
+AVATAR_CONTYPE, AVATAR_CONAFFINITY = 4, 2   # collide with the robot's collision geoms only
+AVATAR_GROUP = 1
+PARK_POS = np.array([0.0, 0.0, -20.0])      # unused avatars wait below the floor
+
+# (name, keypoint a, keypoint b, radius at 1.75 m stature, appearance part). -1/-2 are virtual points.
+_MID_SHOULDER, _HEAD_CENTRE, _L_TOES, _R_TOES = -1, -2, -3, -4
+_BONES: tuple[tuple[str, int, int, float, str], ...] = (
+    ("l_upper_arm", sk.LEFT_SHOULDER, sk.LEFT_ELBOW, 0.045, "shirt"),
+    ("r_upper_arm", sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW, 0.045, "shirt"),
+    ("l_forearm", sk.LEFT_ELBOW, sk.LEFT_WRIST, 0.035, "skin"),
+    ("r_forearm", sk.RIGHT_ELBOW, sk.RIGHT_WRIST, 0.035, "skin"),
+    ("l_thigh", sk.LEFT_HIP, 13, 0.07, "trousers"),
+    ("r_thigh", sk.RIGHT_HIP, 14, 0.07, "trousers"),
+    ("l_shin", 13, 15, 0.05, "trousers"),
+    ("r_shin", 14, 16, 0.05, "trousers"),
+    ("l_foot", 15, _L_TOES, 0.04, "shoes"),
+    ("r_foot", 16, _R_TOES, 0.04, "shoes"),
+    ("shoulders", sk.LEFT_SHOULDER, sk.RIGHT_SHOULDER, 0.055, "shirt"),
+    ("hips", sk.LEFT_HIP, sk.RIGHT_HIP, 0.085, "trousers"),
+    ("neck", _MID_SHOULDER, _HEAD_CENTRE, 0.045, "skin"),
+)
+_FINGER_RADIUS = 0.0085
+_FINGER_BONES = tuple((j, p) for j, p in enumerate(sk.HAND21_PARENTS) if p >= 0 and j not in (5, 9, 13, 17))
+_HAND_BASES = (5, 9, 13, 17)
+
+# Visibility tolerance per keypoint: a ray may stop this far before the keypoint and still count
+# as seeing it (the keypoint sits inside its own limb); roughly the local limb half-thickness.
+KEYPOINT_TOLERANCE = np.full(sk.NUM_WHOLEBODY, 0.03)
+KEYPOINT_TOLERANCE[[0, 1, 2]] = 0.03
+KEYPOINT_TOLERANCE[[3, 4]] = 0.07
+KEYPOINT_TOLERANCE[[5, 6]] = 0.085
+KEYPOINT_TOLERANCE[[7, 8]] = 0.065
+KEYPOINT_TOLERANCE[[9, 10]] = 0.055
+KEYPOINT_TOLERANCE[[11, 12]] = 0.17
+KEYPOINT_TOLERANCE[[13, 14]] = 0.08
+KEYPOINT_TOLERANCE[[15, 16]] = 0.06
+KEYPOINT_TOLERANCE[sk.FEET] = 0.05
+KEYPOINT_TOLERANCE[sk.FACE] = 0.03
+for _off in (sk.LEFT_HAND_OFFSET, sk.RIGHT_HAND_OFFSET):
+    KEYPOINT_TOLERANCE[_off] = 0.05
+    KEYPOINT_TOLERANCE[_off + 1: _off + 21] = 0.028
+
+_DEFAULT_APPEARANCE = {"skin": [0.80, 0.62, 0.50], "shirt": [0.25, 0.40, 0.65], "trousers": [0.20, 0.20, 0.25],
+                       "hair": [0.15, 0.10, 0.08]}
+
+
+def _quat_z_to(v: np.ndarray) -> np.ndarray:
+    """(n,4) quaternions rotating +z onto each row of v (n,3)."""
+    n = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)
+    flip = q[:, 0] < 1e-6  # v == -z
+    q[flip] = (0.0, 1.0, 0.0, 0.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _quat_from_axes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """(4,) quaternion of the frame whose x and y axes are (orthonormalised) x, y."""
+    x = x / max(np.linalg.norm(x), 1e-9)
+    y = y - x * np.dot(x, y)
+    y = y / max(np.linalg.norm(y), 1e-9)
+    z = np.cross(x, y)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.stack([x, y, z], axis=1).flatten())
+    return q
+
+
+@dataclass
+class AvatarShape:
+    """Sizes and colours of one avatar, from a recording."""
+
+    bone_half: dict[str, float]
+    scale: float
+    torso_half: tuple[float, float, float]
+    head_half: tuple[float, float, float]
+    finger_half: np.ndarray          # (2, 16) half-lengths
+    palm_half: np.ndarray            # (2, 3)
+    colours: dict[str, list[float]] = field(default_factory=dict)
+
+    @staticmethod
+    def from_recording(joints: np.ndarray, meta: dict) -> "AvatarShape":
+        """Measure median bone lengths of (T,133,3) keypoints; take colours from meta['appearance']."""
+        stature = float(meta.get("stature_m", 1.75))
+        scale = stature / 1.75
+        virt = _virtual_points(joints)
+
+        def point(k: int) -> np.ndarray:
+            return joints[:, k] if k >= 0 else virt[k]
+
+        half = {name: 0.5 * float(np.median(np.linalg.norm(point(b) - point(a), axis=1)))
+                for name, a, b, _, _ in _BONES}
+        mid_sh = joints[:, [5, 6]].mean(1)
+        mid_hip = joints[:, [11, 12]].mean(1)
+        torso_len = float(np.median(np.linalg.norm(mid_sh - mid_hip, axis=1)))
+        sh_w = float(np.median(np.linalg.norm(joints[:, 5] - joints[:, 6], axis=1)))
+        ear_w = float(np.median(np.linalg.norm(joints[:, 3] - joints[:, 4], axis=1)))
+        nose_depth = float(np.median(np.linalg.norm(joints[:, 0] - joints[:, [3, 4]].mean(1), axis=1)))
+        fingers = np.zeros((2, len(_FINGER_BONES)))
+        palms = np.zeros((2, 3))
+        for h, off in enumerate((sk.LEFT_HAND_OFFSET, sk.RIGHT_HAND_OFFSET)):
+            for k, (j, p) in enumerate(_FINGER_BONES):
+                fingers[h, k] = 0.5 * float(np.median(np.linalg.norm(joints[:, off + j] - joints[:, off + p], axis=1)))
+            length = float(np.median(np.linalg.norm(joints[:, off + 9] - joints[:, off], axis=1)))
+            width = float(np.median(np.linalg.norm(joints[:, off + 5] - joints[:, off + 17], axis=1)))
+            palms[h] = (0.5 * length, 0.5 * width + 0.008 * scale, 0.014 * scale)
+        appearance = {**_DEFAULT_APPEARANCE, **meta.get("appearance", {})}
+        colours = {k: list(map(float, v)) + [1.0] for k, v in appearance.items()}
+        colours["shoes"] = [0.12, 0.10, 0.09, 1.0]
+        return AvatarShape(
+            bone_half=half, scale=scale,
+            torso_half=(0.11 * scale, 0.5 * sh_w - 0.01 * scale, 0.5 * torso_len),
+            head_half=(max(0.085 * scale, 0.9 * nose_depth), 0.5 * ear_w + 0.01 * scale, 0.115 * scale),
+            finger_half=fingers, palm_half=palms, colours=colours,
+        )
+
+
+def _virtual_points(joints: np.ndarray) -> dict[int, np.ndarray]:
+    head = joints[:, [3, 4]].mean(1)
+    head = head + np.array([0.0, 0.0, 0.02])
+    return {
+        _MID_SHOULDER: joints[:, [5, 6]].mean(1),
+        _HEAD_CENTRE: head,
+        _L_TOES: joints[:, [17, 18]].mean(1),
+        _R_TOES: joints[:, [20, 21]].mean(1),
+    }
+
+
+class AvatarGeoms:
+    """The mocap bodies of one avatar slot in a model, and how to pose and resize them."""
+
+    BODY_NAMES = ([b[0] for b in _BONES] + ["torso", "head", "hair", "l_palm", "r_palm", "phone"]
+                  + [f"{side}_finger{k}" for side in "lr" for k in range(len(_FINGER_BONES))])
+
+    def __init__(self, prefix: str):
+        self.prefix = prefix
+
+    @classmethod
+    def add_to_spec(cls, spec: mujoco.MjSpec, prefix: str) -> "AvatarGeoms":
+        """Add one avatar slot (mocap bodies with placeholder sizes) to ``spec``."""
+        for name in cls.BODY_NAMES:
+            body = spec.worldbody.add_body(name=f"{prefix}{name}", mocap=True, pos=PARK_POS)
+            kind, size = mujoco.mjtGeom.mjGEOM_CAPSULE, [0.03, 0.1, 0]
+            if name == "torso":
+                kind, size = mujoco.mjtGeom.mjGEOM_BOX, [0.15, 0.1, 0.25]
+            elif name in ("head", "hair"):
+                kind, size = mujoco.mjtGeom.mjGEOM_ELLIPSOID, [0.09, 0.08, 0.11]
+            elif name.endswith("palm"):
+                kind, size = mujoco.mjtGeom.mjGEOM_BOX, [0.045, 0.04, 0.014]
+            elif name == "phone":
+                kind, size = mujoco.mjtGeom.mjGEOM_BOX, [0.075, 0.036, 0.005]
+            body.add_geom(name=f"{prefix}{name}", type=kind, size=size, contype=AVATAR_CONTYPE,
+                          conaffinity=AVATAR_CONAFFINITY, group=AVATAR_GROUP, rgba=[0.5, 0.5, 0.5, 1])
+        return cls(prefix)
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        """Resolve body/geom names to ids once."""
+        bodies = [model.body(f"{self.prefix}{n}").id for n in self.BODY_NAMES]
+        self.mocap_ids = model.body_mocapid[bodies].copy()
+        self.geom_ids = np.array([model.geom(f"{self.prefix}{n}").id for n in self.BODY_NAMES])
+        self.index = {n: k for k, n in enumerate(self.BODY_NAMES)}
+        self.shape: AvatarShape | None = None
+        self.phone_hand: int | None = None
+
+    def apply_shape(self, model: mujoco.MjModel, shape: AvatarShape, phone_hand: int | None) -> None:
+        """Resize and recolour this slot's geoms for one participant (no recompile)."""
+        self.shape, self.phone_hand = shape, phone_hand
+        s = shape.scale
+        c = shape.colours
+
+        def set_geom(name: str, size, rgba) -> None:
+            g = self.geom_ids[self.index[name]]
+            model.geom_size[g] = np.asarray(list(size) + [0.0] * (3 - len(size)))
+            model.geom_rgba[g] = rgba
+            model.geom_rbound[g] = float(np.linalg.norm(model.geom_size[g])) + model.geom_size[g][0]
+
+        for name, _, _, radius, part in _BONES:
+            set_geom(name, (radius * s, max(shape.bone_half[name], 1e-3)), c[part])
+        set_geom("torso", shape.torso_half, c["shirt"])
+        set_geom("head", shape.head_half, c["skin"])
+        hx, hy, hz = shape.head_half
+        set_geom("hair", (0.92 * hx, 1.03 * hy, 0.85 * hz), c["hair"])
+        for h, side in enumerate("lr"):
+            set_geom(f"{side}_palm", shape.palm_half[h], c["skin"])
+            for k in range(len(_FINGER_BONES)):
+                set_geom(f"{side}_finger{k}", (_FINGER_RADIUS * s, max(shape.finger_half[h, k], 1e-3)), c["skin"])
+        set_geom("phone", (0.072, 0.035, 0.0045), [0.05, 0.05, 0.06, 1.0])
+
+    def park(self, data: mujoco.MjData) -> None:
+        """Move this slot out of sight."""
+        data.mocap_pos[self.mocap_ids] = PARK_POS
+        data.mocap_quat[self.mocap_ids] = (1.0, 0.0, 0.0, 0.0)
+
+    def pose(self, data: mujoco.MjData, kp: np.ndarray) -> None:
+        """Write mocap poses from (133,3) world-frame keypoints."""
+        shape = self.shape
+        virt = {k: v[0] for k, v in _virtual_points(kp[None]).items()}
+
+        def point(k: int) -> np.ndarray:
+            return kp[k] if k >= 0 else virt[k]
+
+        n = len(self.BODY_NAMES)
+        pos = np.tile(PARK_POS, (n, 1))
+        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        a = np.array([point(b[1]) for b in _BONES])
+        b = np.array([point(b[2]) for b in _BONES])
+        pos[: len(_BONES)] = 0.5 * (a + b)
+        quat[: len(_BONES)] = _quat_z_to(b - a)
+
+        mid_sh, mid_hip = kp[[5, 6]].mean(0), kp[[11, 12]].mean(0)
+        up = mid_sh - mid_hip
+        left = kp[5] - kp[6] + kp[11] - kp[12]
+        k = self.index["torso"]
+        pos[k] = 0.5 * (mid_sh + mid_hip)
+        quat[k] = _quat_from_axes(np.cross(left, up), left)  # x forward, y left
+        head_c = virt[_HEAD_CENTRE]
+        head_left = kp[3] - kp[4]
+        fwd = kp[0] - head_c
+        fwd = fwd - head_left * np.dot(fwd, head_left) / max(np.dot(head_left, head_left), 1e-9)
+        head_q = _quat_from_axes(fwd, head_left)
+        hx, _, hz = shape.head_half
+        for name, offset in (("head", (0.0, 0.0, 0.0)), ("hair", (-0.12 * hx, 0.0, 0.22 * hz))):
+            k = self.index[name]
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, head_q)
+            pos[k] = head_c + rot.reshape(3, 3) @ np.asarray(offset)
+            quat[k] = head_q
+
+        for h, (side, off) in enumerate((("l", sk.LEFT_HAND_OFFSET), ("r", sk.RIGHT_HAND_OFFSET))):
+            hand = kp[off: off + 21]
+            k = self.index[f"{side}_palm"]
+            pos[k] = 0.5 * (hand[0] + hand[9])
+            across = hand[5] - hand[17]
+            quat[k] = _quat_from_axes(hand[9] - hand[0], across)
+            fa = np.array([hand[p] for _, p in _FINGER_BONES])
+            fb = np.array([hand[j] for j, _ in _FINGER_BONES])
+            k0 = self.index[f"{side}_finger0"]
+            pos[k0: k0 + len(_FINGER_BONES)] = 0.5 * (fa + fb)
+            quat[k0: k0 + len(_FINGER_BONES)] = _quat_z_to(fb - fa)
+            if self.phone_hand == h:
+                k = self.index["phone"]
+                normal = np.cross(hand[9] - hand[0], across)
+                normal /= max(np.linalg.norm(normal), 1e-9)
+                # Held in the palm: the phone lies on the palm side, long axis along the fingers.
+                sign = 1.0 if side == "r" else -1.0
+                pos[k] = 0.5 * (hand[0] + hand[9]) + sign * 0.025 * normal
+                quat[k] = quat[self.index[f"{side}_palm"]]
+        data.mocap_pos[self.mocap_ids] = pos
+        data.mocap_quat[self.mocap_ids] = quat

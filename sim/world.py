@@ -1,0 +1,349 @@
+"""The World (contract C): one MjModel/MjData, the sim clock, the G1, avatars, props and sensors.
+
+    world = World(WorldConfig(variant="indoor"), seed=0)
+    world.reset([PersonSpec(recording, distance=2.0, bearing=0.0)])
+    for _ in range(90):
+        world.step()
+        frame = world.camera.read()
+        poses = world.pose_estimator.estimate(frame, tracks)
+
+``step()`` advances exactly one camera frame (1/fps): avatar replay, robot control, physics.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from dataclasses import dataclass, field  # noqa: E402
+from typing import Sequence  # noqa: E402
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sim.avatar import AvatarGeoms, AvatarShape  # noqa: E402
+from sim.camera import HeadCamera  # noqa: E402
+from sim.g1 import CAMERAS, JOINT_NAMES, PELVIS, STAND_CTRL, STAND_PELVIS_Z  # noqa: E402
+from sim.robot import SimRobot, SimRobotConfig  # noqa: E402
+from sim.scene import SUPPORT_BODY, VARIANTS, PropSpec, build_scene  # noqa: E402
+from sim.sensors import (SENSING_MODES, DetectorConfig, PersonObservation, PoseNoiseConfig,  # noqa: E402
+                         ProjectedPoseSensor, SegmentationDetector, observe_person)
+
+HAND_PROP_LABELS = ("phone_call", "occupied")
+_MAX_SUBSTEP_S = 0.002
+
+
+class WorldError(ValueError):
+    """A world configuration or person specification is invalid."""
+
+
+class WorldPhysicsError(RuntimeError):
+    """MuJoCo reported a simulation warning (instability) during a step."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """How the world is built; defaults: indoor, greeter camera mount, 640x480 at 30 FPS, rendered sensing."""
+
+    variant: str = "indoor"
+    props: tuple[PropSpec, ...] = ()
+    camera: str = "greeter"              # "greeter" (3 deg down) or "factory" (47.6 deg down)
+    width: int = 640
+    height: int = 480
+    fps: float = 30.0
+    sensing: str = "rendered"            # or "ground-truth": exact keypoints, full confidence
+    depth: bool = False                  # also render a depth image in Frame.depth (costs ~15-30 ms)
+    robot_dynamics: bool = True          # False: the robot is posed kinematically (datasets, no contacts)
+    max_people: int = 3                  # avatar slots compiled up front (more are added on demand)
+    seg_downscale: int = 4               # segmentation for boxes renders at width/4 x height/4
+    light_jitter: float = 0.0            # +- fraction of light intensity drawn at each reset
+    walk_speed: float = 1.0              # m/s for PersonSpec.walk_in
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
+    robot: SimRobotConfig = field(default_factory=SimRobotConfig)
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise WorldError(f"WorldConfig.variant: {self.variant!r} is not one of {', '.join(VARIANTS)}")
+        if self.camera not in CAMERAS:
+            raise WorldError(f"WorldConfig.camera: {self.camera!r} is not one of {', '.join(CAMERAS)}")
+        if self.sensing not in SENSING_MODES:
+            raise WorldError(f"WorldConfig.sensing: {self.sensing!r} is not one of {', '.join(SENSING_MODES)}")
+        if not (16 <= self.width <= 4096 and 16 <= self.height <= 4096):
+            raise WorldError(f"WorldConfig.width/height: {self.width}x{self.height} outside 16..4096")
+        if not (1.0 <= self.fps <= 240.0):
+            raise WorldError(f"WorldConfig.fps: {self.fps} outside 1..240")
+        if self.max_people < 1:
+            raise WorldError(f"WorldConfig.max_people: must be >= 1, got {self.max_people}")
+
+
+@dataclass(frozen=True)
+class PersonSpec:
+    """One person: a recording replayed at (distance, bearing) from the robot, facing it when facing=0."""
+
+    recording: object                     # sim.motion.recording.Recording
+    distance: float
+    bearing: float
+    facing: float = 0.0
+    start_delay_s: float = 0.0
+    walk_in: bool = False
+    hand_prop: str = "auto"               # "auto" (a phone for phone_call/occupied), "phone" or "none"
+
+    def validate(self, k: int) -> None:
+        """Raise WorldError naming the field of people[k] that is wrong."""
+        joints = getattr(self.recording, "joints", None)
+        if not isinstance(joints, np.ndarray) or joints.ndim != 3 or joints.shape[1:] != (133, 3):
+            raise WorldError(f"people[{k}].recording.joints: need a (T,133,3) array, got "
+                             f"{getattr(joints, 'shape', type(joints).__name__)}")
+        if not (np.isfinite(self.distance) and 0.3 <= self.distance <= 30.0):
+            raise WorldError(f"people[{k}].distance: {self.distance} m outside 0.3..30")
+        if not (np.isfinite(self.bearing) and np.isfinite(self.facing)):
+            raise WorldError(f"people[{k}].bearing/facing: must be finite")
+        if self.start_delay_s < 0:
+            raise WorldError(f"people[{k}].start_delay_s: must be >= 0, got {self.start_delay_s}")
+        if self.hand_prop not in ("auto", "phone", "none"):
+            raise WorldError(f"people[{k}].hand_prop: {self.hand_prop!r} is not auto, phone or none")
+
+
+class _Replay:
+    """Places a recording in the world: position, heading, optional walk-in, and time lookup."""
+
+    def __init__(self, spec: PersonSpec, walk_speed: float):
+        rec = spec.recording
+        self.joints = np.asarray(rec.joints, np.float64)
+        self.fps = float(rec.fps)
+        self.delay = spec.start_delay_s
+        self.goal = spec.distance * np.array([np.cos(spec.bearing), np.sin(spec.bearing)])
+        self.yaw = spec.bearing + np.pi + spec.facing
+        self.walk_s = self.turn_s = 0.0
+        if spec.walk_in:
+            away = spec.bearing + 0.5
+            self.start = self.goal + 2.5 * np.array([np.cos(away), np.sin(away)])
+            self.walk_s = float(np.linalg.norm(self.goal - self.start)) / walk_speed
+            self.walk_yaw = float(np.arctan2(*(self.goal - self.start)[::-1]))
+            self.turn_s = 1.0
+
+    def keypoints(self, t: float) -> np.ndarray:
+        """(133,3) world keypoints at world time t."""
+        tau = t - self.delay
+        pos, yaw = self.goal, self.yaw
+        if tau < self.walk_s:
+            s = max(tau, 0.0) / self.walk_s
+            pos, yaw = self.start + s * (self.goal - self.start), self.walk_yaw
+        elif tau < self.walk_s + self.turn_s:
+            s = (tau - self.walk_s) / self.turn_s
+            yaw = self.walk_yaw + s * float(np.angle(np.exp(1j * (self.yaw - self.walk_yaw))))
+        rec_t = max(0.0, tau - self.walk_s - self.turn_s) if self.walk_s else max(0.0, tau)
+        x = rec_t * self.fps
+        i0 = int(min(np.floor(x), len(self.joints) - 1))
+        i1 = min(i0 + 1, len(self.joints) - 1)
+        a = x - i0 if i1 > i0 else 0.0
+        local = (1 - a) * self.joints[i0] + a * self.joints[i1]
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        return local @ rot.T + np.array([pos[0], pos[1], 0.0])
+
+
+class World:
+    """The G1 greeter world: owns MjModel/MjData and the sim clock."""
+
+    def __init__(self, config: WorldConfig = WorldConfig(), seed: int = 0):
+        self.config = config
+        self.dt = 1.0 / config.fps
+        self.n_substeps = int(np.ceil(self.dt / _MAX_SUBSTEP_S - 1e-9))
+        self.people: list[PersonSpec] = []
+        self._replays: list[_Replay] = []
+        self._seed = seed
+        self.camera: HeadCamera | None = None
+        seeds = np.random.SeedSequence(seed).spawn(3)
+        self.robot = SimRobot(self._people_xy, self._person_for_track, config.robot)
+        self._build(config.max_people)
+        self.camera = HeadCamera(self, CAMERAS[config.camera], config.width, config.height, config.depth,
+                                 config.seg_downscale)
+        self.detector = SegmentationDetector(self, config.detector, config.sensing, seed=int(seeds[0].generate_state(1)[0]))
+        self.pose_estimator = ProjectedPoseSensor(self, config.noise, config.sensing,
+                                                  seed=int(seeds[1].generate_state(1)[0]))
+        self._rng = np.random.default_rng(seeds[2])
+        self.reset([])
+
+    # --- model -----------------------------------------------------------------------------------
+    def _build(self, n_slots: int) -> None:
+        spec, self.avatars = build_scene(self.config.variant, n_slots, self.config.props,
+                                         width=self.config.width, height=self.config.height)
+        m = spec.compile()
+        m.opt.timestep = self.dt / self.n_substeps
+        self.model, self.data = m, mujoco.MjData(m)
+        for av in self.avatars:
+            av.bind(m)
+        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in JOINT_NAMES])
+        self._pelvis = m.body(PELVIS).id
+        self._support = int(m.body_mocapid[m.body(SUPPORT_BODY).id])
+        self._props = [int(m.body_mocapid[m.body(f"prop{k}").id]) for k in range(len(self.config.props))]
+        self.robot_geom = (m.body_rootid == self._pelvis)[m.geom_bodyid]
+        self.geom_owner = np.full(m.ngeom, -1, dtype=np.int64)
+        for slot, av in enumerate(self.avatars):
+            self.geom_owner[av.geom_ids] = slot
+        self._light_diffuse = m.light_diffuse.copy()
+        if self.camera is not None:
+            self.camera.bind(m)
+
+    # --- episode ---------------------------------------------------------------------------------
+    def reset(self, people: Sequence[PersonSpec], seed: int | None = None) -> None:
+        """Start an episode: robot at the origin facing +x, the given people placed, t = 0."""
+        people = list(people)
+        for k, p in enumerate(people):
+            p.validate(k)
+        if len(people) > len(self.avatars):
+            self._build(len(people))
+        if seed is not None:
+            seeds = np.random.SeedSequence(seed).spawn(3)
+            self.detector.rng = np.random.default_rng(seeds[0])
+            self.pose_estimator.reset(int(seeds[1].generate_state(1)[0]))
+            self._rng = np.random.default_rng(seeds[2])
+        else:
+            self.pose_estimator.reset()
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        j = self.config.light_jitter
+        m.light_diffuse[:] = self._light_diffuse * (self._rng.uniform(1 - j, 1 + j) if j > 0 else 1.0)
+        self.people = people
+        self._replays = [_Replay(p, self.config.walk_speed) for p in people]
+        for slot, av in enumerate(self.avatars):
+            if slot < len(people):
+                rec = people[slot].recording
+                meta = getattr(rec, "meta", {}) or {}
+                av.apply_shape(m, AvatarShape.from_recording(np.asarray(rec.joints, np.float64), meta),
+                               self._phone_hand(people[slot], meta))
+            else:
+                av.park(d)
+        self.t = 0.0
+        self.step_count = 0
+        self._contacts = 0
+        self._touching: set[tuple[int, int]] = set()
+        self._kp_cache: dict[int, np.ndarray] = {}
+        self._obs_cache: dict[int, PersonObservation] = {}
+        self.robot.reset(0.0)
+        d.qpos[:3] = (0.0, 0.0, STAND_PELVIS_Z)
+        d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+        d.qpos[self._qadr] = STAND_CTRL
+        d.ctrl[:] = STAND_CTRL
+        d.mocap_pos[self._support] = (0.0, 0.0, STAND_PELVIS_Z)
+        d.mocap_quat[self._support] = (1.0, 0.0, 0.0, 0.0)
+        self._pose_avatars()
+        mujoco.mj_forward(m, d)
+        if self.camera is not None:
+            self.camera.reset_index()
+
+    @staticmethod
+    def _phone_hand(p: PersonSpec, meta: dict) -> int | None:
+        label = getattr(p.recording, "label", "")
+        wants = p.hand_prop == "phone" or (p.hand_prop == "auto" and label in HAND_PROP_LABELS)
+        if not wants:
+            return None
+        return 0 if meta.get("handedness", "right") == "left" else 1
+
+    def step(self) -> None:
+        """Advance one camera frame: avatars, robot control, physics (or kinematics)."""
+        m, d = self.model, self.data
+        self.t = (self.step_count + 1) * self.dt
+        self.step_count += 1
+        self._kp_cache.clear()
+        self._obs_cache.clear()
+        ctrl = self.robot.update(self.t, self.dt)
+        x, y = self.robot.xy
+        yaw_q = (np.cos(self.robot.yaw / 2), 0.0, 0.0, np.sin(self.robot.yaw / 2))
+        d.mocap_pos[self._support] = (x, y, STAND_PELVIS_Z)
+        d.mocap_quat[self._support] = yaw_q
+        d.ctrl[:] = ctrl
+        self._pose_avatars()
+        if self.config.robot_dynamics:
+            warnings = int(sum(w.number for w in d.warning))
+            for _ in range(self.n_substeps):
+                mujoco.mj_step(m, d)
+                if d.ncon:
+                    self._count_contacts()
+            if int(sum(w.number for w in d.warning)) > warnings:
+                bad = [mujoco.mjtWarning(k).name for k, w in enumerate(d.warning) if w.number]
+                raise WorldPhysicsError(f"MuJoCo warning at t={self.t:.3f}s: {', '.join(bad)}")
+        else:
+            d.qpos[:3] = (x, y, STAND_PELVIS_Z)
+            d.qpos[3:7] = yaw_q
+            d.qpos[self._qadr] = ctrl
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+
+    def _pose_avatars(self) -> None:
+        for slot, av in enumerate(self.avatars[: len(self.people)]):
+            av.pose(self.data, self.keypoints_3d(slot))
+
+    def _count_contacts(self) -> None:
+        d = self.data
+        now = set()
+        for c in d.contact[: d.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (self.robot_geom[g1] and self.geom_owner[g2] >= 0) or (self.robot_geom[g2] and self.geom_owner[g1] >= 0):
+                now.add((min(g1, g2), max(g1, g2)))
+        self._contacts += len(now - self._touching)
+        self._touching = now
+
+    def move_prop(self, k: int, x: float, y: float, yaw: float = 0.0) -> None:
+        """Move prop k of WorldConfig.props (e.g. between trials); (x, y) metres, yaw radians."""
+        if not 0 <= k < len(self._props):
+            raise WorldError(f"move_prop: prop index {k} outside 0..{len(self._props) - 1}")
+        self.data.mocap_pos[self._props[k]] = (x, y, 0.0)
+        self.data.mocap_quat[self._props[k]] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        mujoco.mj_kinematics(self.model, self.data)
+        self._obs_cache.clear()
+
+    # --- ground truth ----------------------------------------------------------------------------
+    def keypoints_3d(self, i: int) -> np.ndarray:
+        """(133,3) keypoints of person i in the world frame at the current time."""
+        kp = self._kp_cache.get(i)
+        if kp is None:
+            kp = self._kp_cache[i] = self._replays[i].keypoints(self.t)
+        return kp
+
+    def observation(self, i: int) -> PersonObservation:
+        """What the head camera sees of person i now (projection and ray visibility, cached per step)."""
+        ob = self._obs_cache.get(i)
+        if ob is None:
+            ob = self._obs_cache[i] = observe_person(self, i)
+        return ob
+
+    def _people_xy(self) -> np.ndarray:
+        return np.array([self.keypoints_3d(i)[[11, 12], :2].mean(0) for i in range(len(self.people))]).reshape(-1, 2)
+
+    def _person_for_track(self, track_id: int | None) -> int | None:
+        if track_id is None:
+            return None
+        return self.pose_estimator.track_person.get(track_id)
+
+    def base_xy(self) -> np.ndarray:
+        """Horizontal position of the robot's pelvis."""
+        return self.data.xpos[self._pelvis][:2].copy()
+
+    def person_distance(self, i: int) -> float:
+        """Horizontal distance from the robot base to person i (mid-hip), metres."""
+        return float(np.linalg.norm(self._people_xy()[i] - self.robot.xy))
+
+    def min_person_distance(self) -> float:
+        """Distance to the nearest person (inf when there is nobody)."""
+        if not self.people:
+            return float("inf")
+        return float(np.min(np.linalg.norm(self._people_xy() - self.robot.xy, axis=1)))
+
+    def contacts(self) -> int:
+        """Robot-avatar contacts that began since reset (each touching geom pair counts once per touch)."""
+        return self._contacts
+
+    def close(self) -> None:
+        """Release rendering contexts (safe to call twice)."""
+        if self.camera is not None:
+            self.camera.close()
+
+    def __enter__(self) -> "World":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
