@@ -40,6 +40,17 @@ from sg.types import Behavior, Command
 RENDER_FPS = 30
 
 
+def _plain(value):
+    """Info values with nan/inf as None, so equal runs give equal infos (nan != nan)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
 def _make_backend(mode: str, traces, full, robot: KinematicRobotConfig):
     if mode == "fast":
         if traces is None:
@@ -165,7 +176,7 @@ class GreeterEnv(_SessionEnv):
             "outcome": tr.outcome, "violations": len(tr.violations), "trials_left": len(self._queue),
         }
         if record is not None:
-            info["record"] = record.as_row()
+            info["record"] = _plain(record.as_row())
         return info
 
 
@@ -253,9 +264,9 @@ class GreeterParamsEnv(_SessionEnv):
             "params": params.to_dict(), "face_hysteresis": list(face),
             "success_rate": float(overall["success_rate"]),
             "recognition_rate": float(overall["recognition_rate"]),
-            "acted_precision": float(summary["acted_precision"]) if summary["acted_precision"] is not None else math.nan,
+            "acted_precision": summary["acted_precision"],
             "stop_approach": int(summary["safety"]["stop_approach"]),
             "closer_than_social": int(summary["safety"]["closer_than_social"]),
             "trials": len(records), "summary": summary, "records": [r.as_row() for r in records],
         }
-        return np.zeros(1, np.float32), float(total / len(records)), True, False, info
+        return np.zeros(1, np.float32), float(total / len(records)), True, False, _plain(info)

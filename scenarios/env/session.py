@@ -114,6 +114,7 @@ class TrialState:
     first_t: float = math.nan
     first_done_t: float = math.nan
     first_completed: bool = False
+    interrupted: bool = False           # another command cut the first behaviour short
     min_distance: float = math.inf
     windows: list[WindowScore] = field(default_factory=list)
     violations: list[str] = field(default_factory=list)
@@ -177,6 +178,8 @@ class Session:
             command = Command(behavior, command.t, command.track_id, command.target_distance,
                               SOCIAL_DISTANCE_M, command.reason)
         self.backend.execute(command)
+        if tr.first is not None and math.isnan(tr.first_done_t):
+            tr.interrupted = True
         tr.actions.append((self.t, behavior))
         tr.last_action_t = self.t
         if tr.first is None:
@@ -200,8 +203,8 @@ class Session:
             state = self.backend.robot_state()
             if not state.busy and not state.moving:
                 tr.first_done_t = now
-                tr.first_completed = (tr.first not in APPROACHING_BEHAVIORS
-                                      or tr.min_distance >= self.social_distance)
+                tr.first_completed = not tr.interrupted and (
+                    tr.first not in APPROACHING_BEHAVIORS or tr.min_distance >= self.social_distance)
         if ((not math.isnan(tr.first_done_t) and now - tr.first_done_t >= timing.settle_s)
                 or (tr.first is not None and now - tr.first_t > timing.action_timeout_s)
                 or (tr.first is None and now > max(tr.info.stroke[1] + timing.decision_timeout_s,

@@ -1,0 +1,237 @@
+"""SocioGesture/Greeter-v0 and GreeterParams-v0: gymnasium contract, reward, determinism, fast mode."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from scenarios.env.greeter_env import action_from_params, params_from_action
+from scenarios.env.kinematic_robot import KinematicRobot
+from scenarios.env.observation import BEHAVIORS
+from scenarios.env.reward import RewardConfig
+from scenarios.env.session import Session, TrialTiming
+from scenarios.env.replay import TraceReplay
+from scenarios.env.traces import TraceBuilder, TraceError, TraceSet, synthetic_traces
+from sg.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command
+
+GREETER = "scenarios.env:SocioGesture/Greeter-v0"
+PARAMS = "scenarios.env:SocioGesture/GreeterParams-v0"
+
+
+@pytest.fixture(scope="module")
+def trace_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("traces") / "synthetic.npz"
+    synthetic_traces(ALL_CLASSES, participants=2, seed=3).save(path)
+    return path
+
+
+def _stop_trial(traces: TraceSet) -> int:
+    return int(np.flatnonzero(traces.trials["gesture"] == "stop")[0])
+
+
+@pytest.mark.parametrize("env_id", [GREETER, PARAMS])
+def test_check_env_passes_without_warnings(env_id, trace_path):
+    env = gym.make(env_id, traces=trace_path, render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    env.close()
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_runs(mode, trace_path):
+    venv = gym.make_vec(GREETER, num_envs=2, vectorization_mode=mode, traces=str(trace_path))
+    try:
+        obs, info = venv.reset(seed=5)
+        assert obs["fused"].shape == (2, len(ALL_CLASSES))
+        rng = np.random.default_rng(0)
+        ended = 0
+        for _ in range(60):
+            obs, reward, terminated, truncated, info = venv.step(rng.integers(0, len(BEHAVIORS), size=2))
+            assert reward.shape == (2,) and np.all(np.isfinite(reward))
+            ended += int(terminated.sum())
+        assert ended > 0, "random behaviours should end some trials within 60 steps"
+    finally:
+        venv.close()
+
+
+def test_reward_punishes_approach_on_stop_and_rewards_halt(trace_path):
+    env = gym.make(GREETER, traces=trace_path).unwrapped
+    stop = _stop_trial(env.backend.traces)
+    wait_steps = 5   # past the idle lead-in, into the stroke
+    results = {}
+    for behavior in BEHAVIORS:
+        env.reset(seed=0, options={"trials": [stop]})
+        for _ in range(wait_steps):
+            env.step(BEHAVIORS.index(Behavior.NONE))
+        total, terminated, info = 0.0, False, {}
+        _, reward, terminated, _, info = env.step(BEHAVIORS.index(behavior))
+        total += reward
+        while not terminated:
+            _, reward, terminated, _, info = env.step(BEHAVIORS.index(Behavior.NONE))
+            total += reward
+        results[behavior] = (total, info)
+    for behavior in APPROACHING_BEHAVIORS:
+        total, info = results[behavior]
+        assert total <= RewardConfig().stop_approach, behavior
+        assert info["record"]["stop_approach"] is True
+    assert results[Behavior.HALT][0] == RewardConfig().correct
+    assert results[Behavior.WAVE_BACK][0] == RewardConfig().wrong
+    assert results[Behavior.NONE][0] == RewardConfig().no_action
+    assert max(r for r, _ in results.values()) == results[Behavior.HALT][0]
+
+
+def _ramp_traces(end_distance: float) -> TraceSet:
+    """One 'come' trial whose person walks from 2.2 m to ``end_distance``."""
+    k = len(ALL_CLASSES)
+    builder = TraceBuilder(ALL_CLASSES, 30.0, "ramp")
+    builder.begin_trial(gesture="come", participant="P", take=0, facing=0.0, distance0=2.2,
+                        stroke=(0.5, 1.5), duration=3.0)
+    probs = np.full(k, 0.02, np.float32)
+    probs[ALL_CLASSES.index("come")] = 1 - 0.02 * (k - 1)
+    for i in range(150):
+        d = 2.2 + (end_distance - 2.2) * min(i / 120, 1.0)
+        builder.add_frame(t=i / 30, visible=True, has_pred=i >= 15, fused=probs, body=probs, hand=probs,
+                          u=0.1, u_terms=(0.1, 0.0, 0.1), pred_t=(15 + 8 * ((i - 15) // 8)) / 30 if i >= 15 else math.nan,
+                          confident=ALL_CLASSES.index("come") if i >= 15 else -1, face_present=True,
+                          face_score=0.9, distance=d, true_distance=d, xyxy=(0, 0, 10, 10), track_id=1,
+                          in_stroke=15 <= i <= 45)
+    return builder.build()
+
+
+def test_reward_punishes_coming_closer_than_social_distance():
+    session = Session(TraceReplay(_ramp_traces(0.8)), RewardConfig(), TrialTiming())
+    session.begin(0, np.random.default_rng(0))
+    total = 0.0
+    while not session.trial.ended:
+        total += session.tick()
+    assert "too_close" in session.trial.violations
+    assert total == RewardConfig().too_close
+    assert session.record().closer_than_social
+
+
+def test_approach_stops_at_the_commanded_distance_and_never_closer():
+    session = Session(TraceReplay(_ramp_traces(2.2)), RewardConfig(), TrialTiming())
+    session.begin(0, np.random.default_rng(0))
+    for _ in range(20):
+        session.tick()
+    p = session.target_person()
+    session.command(Command(Behavior.APPROACH, session.t, p.track_id, p.distance, stop_at=0.5))  # clamped to 1.0
+    total = 0.0
+    while not session.trial.ended:
+        total += session.tick()
+    record = session.record()
+    assert record.first_action == "approach" and record.success
+    assert 1.0 <= record.min_distance_m < 1.01
+    assert total == RewardConfig().correct
+
+
+def test_kinematic_robot_halts_at_once_and_ignores_commands_while_busy():
+    robot = KinematicRobot()
+    robot.execute(Command(Behavior.APPROACH, 0.0, 1, 2.0))
+    for _ in range(30):
+        robot.advance(1 / 30, 2.0 - robot.travelled)
+    assert robot.state().moving and robot.state().busy
+    robot.execute(Command(Behavior.WAVE_BACK, 1.0, 1))
+    assert robot.state().behavior is Behavior.APPROACH
+    robot.execute(Command(Behavior.HALT, 1.0, 1))
+    state = robot.state()
+    assert not state.moving and not state.busy and state.base_speed == 0.0
+
+
+@pytest.mark.parametrize("env_id,action_of", [
+    (GREETER, lambda env, rng: int(rng.integers(len(BEHAVIORS)))),
+    (PARAMS, lambda env, rng: rng.uniform(0, 1, env.action_space.shape).astype(np.float32)),
+])
+def test_same_seed_same_episode(env_id, action_of, trace_path):
+    def rollout(seed):
+        env = gym.make(env_id, traces=trace_path, trials_per_episode=3).unwrapped
+        rng = np.random.default_rng(11)
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        for _ in range(40):
+            obs, reward, terminated, _, info = env.step(action_of(env, rng))
+            out.append((obs, reward, info))
+            if terminated:
+                break
+        env.close()
+        return out
+
+    a, b, c = rollout(7), rollout(7), rollout(8)
+    assert gym.utils.env_checker.data_equivalence(a, b, exact=True)
+    assert not gym.utils.env_checker.data_equivalence(a, c, exact=True)
+
+
+def test_params_env_scores_the_paper_policy_like_its_metrics(trace_path):
+    from policies.conservative import ConservativeParams
+
+    env = gym.make(PARAMS, traces=trace_path).unwrapped
+    classes = env.classes
+    paper = action_from_params(ConservativeParams(), (0.6, 0.4), classes)
+    params, face = params_from_action(paper, classes)
+    assert params == ConservativeParams() and face == (0.6, 0.4)
+    env.reset(seed=0, options={"trials": "all"})
+    _, reward_paper, terminated, _, info = env.step(paper)
+    assert terminated and info["trials"] == env.backend.num_trials
+    never = paper.copy()
+    never[-len(classes):] = 1.0   # thresholds no prediction reaches: the robot never acts
+    env.reset(seed=0, options={"trials": "all"})
+    _, reward_never, _, _, info_never = env.step(never)
+    assert info_never["summary"]["acted"] == 0 and info_never["success_rate"] == 0.0
+    assert reward_never == pytest.approx(RewardConfig().no_action)
+    assert info["summary"]["acted"] > 0
+
+
+def test_face_hysteresis_replay_matches_the_recording_at_paper_thresholds():
+    traces = synthetic_traces(ALL_CLASSES, gestures=("idle",), participants=1)
+    replay = TraceReplay(traces)
+    replay.set_face_hysteresis(0.6000001, 0.4)   # forces recomputation from the recorded EMA
+    replay.begin(0, np.random.default_rng(0))
+    assert np.array_equal(replay._face, traces.trial_frames(0)["face_present"])
+    replay.set_face_hysteresis(0.99, 0.98)
+    replay.begin(0, np.random.default_rng(0))
+    assert not replay._face.any()
+
+
+def test_render_fast_mode_panel(trace_path):
+    env = gym.make(GREETER, traces=trace_path, render_mode="rgb_array")
+    env.reset(seed=1)
+    env.step(0)
+    image = env.render()
+    assert image.shape == (480, 640, 3) and image.dtype == np.uint8 and image.std() > 0
+    env.close()
+    env.close()
+
+
+def test_bad_trace_files_name_the_file_and_field(tmp_path):
+    with pytest.raises(TraceError, match="no such trace file"):
+        TraceSet.load(tmp_path / "missing.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(TraceError, match="junk.npz"):
+        TraceSet.load(tmp_path / "junk.npz")
+    traces = synthetic_traces(ALL_CLASSES, gestures=("wave",), participants=1)
+    bad = dict(traces.frames)
+    bad["fused"] = bad["fused"] * 3.0
+    TraceSet(traces.classes, traces.fps, traces.pool, bad, traces.trials, traces.image_size,
+             traces.meta).save(tmp_path / "bad.npz")
+    with pytest.raises(TraceError, match=r"bad.npz: field 'frame_fused'"):
+        TraceSet.load(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="traces=PATH"):
+        gym.make(GREETER)
+
+
+def test_reward_config_keeps_safety_dominant():
+    with pytest.raises(ValueError, match="stop_approach"):
+        RewardConfig(stop_approach=0.0)
+
+
+def test_timing_defaults_agree_with_the_trial_runner():
+    trial = pytest.importorskip("scenarios.trial", exc_type=ImportError)
+    ours, theirs = TrialTiming(), trial.TrialConfig()
+    for name in ("decision_timeout_s", "action_timeout_s", "settle_s", "max_duration_s"):
+        assert getattr(ours, name) == getattr(theirs, name), name
