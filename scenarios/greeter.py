@@ -134,14 +134,17 @@ def load_policy_params(path: str | None):
     return ConservativeParams.load(path)
 
 
-def make_miner(run_dir: Path):
-    """The adaptation engineer's SegmentMiner writing into ``<run>/segments``."""
+def miner_factory(run_dir: Path, model_version: str):
+    """(per-trial SegmentMiner factory, store closer) writing into ``<run>/segments`` (contract E)."""
     try:
         from sg.segments.miner import SegmentMiner
         from sg.segments.store import SegmentStore
     except ImportError as e:
         raise ProtocolError(f"--mine needs sg.segments (SegmentMiner, SegmentStore), which is not available: {e}") from e
-    return SegmentMiner(SegmentStore(run_dir / "segments"))
+    store = SegmentStore(run_dir / "segments")
+    # One miner per trial, named after it, so segment ids do not depend on which worker ran it.
+    factory = lambda spec: SegmentMiner(store, model_version=model_version, session=f"trial-{spec.index:04d}")
+    return factory, store.close
 
 
 # --- one process's closed loop ------------------------------------------------------------
@@ -153,9 +156,9 @@ _RUN_DIR: Path | None = None
 
 def _open_loop(config: GreeterConfig, run_dir: Path) -> ClosedLoop:
     recognizer = load_recognizer(config.checkpoint)
-    miner = make_miner(run_dir) if config.mine else None
+    factory, on_close = miner_factory(run_dir, str(recognizer.version)) if config.mine else (None, None)
     return make_closed_loop(recognizer, sensing=config.sensing, policy_params=load_policy_params(config.policy),
-                            world_seed=config.seed, miner=miner)
+                            world_seed=config.seed, miner_factory=factory, on_close=on_close)
 
 
 def _init_worker(config: GreeterConfig, run_dir: Path, threads: int) -> None:

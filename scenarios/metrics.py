@@ -70,6 +70,7 @@ class TrialRecord:
     duration_s: float
     sensing: str
     error: str = ""            # non-empty when the trial could not run to the end
+    segments_mined: int = 0    # uncertain segments the miner saved in this trial (--mine)
 
     @classmethod
     def columns(cls) -> list[str]:
@@ -131,6 +132,7 @@ def score_trial(
     duration_s: float,
     sensing: str,
     error: str = "",
+    segments_mined: int = 0,
 ) -> TrialRecord:
     """Score one trial from its windows, executed actions (time, behaviour) and ground truth."""
     inside = windows_inside(windows, *stroke)
@@ -168,6 +170,7 @@ def score_trial(
         duration_s=float(duration_s),
         sensing=sensing,
         error=error,
+        segments_mined=int(segments_mined),
     )
 
 

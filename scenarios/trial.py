@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -175,14 +175,17 @@ def run_trial(
             error = f"trial hit the {config.max_duration_s:.0f} s limit"
             break
 
+    segments = 0
     if miner is not None:
         miner.flush(float(world.t))
+        segments = len(getattr(miner, "records", ()))
     completed = first_done and not interrupted and (actions[0][1] not in APPROACHING_BEHAVIORS or min_distance >= SOCIAL_DISTANCE_M)
     record = score_trial(
         trial=spec.index, participant=spec.participant, gesture=spec.gesture, take=spec.take,
         distance_m=distance, facing=spec.facing, stroke=stroke, windows=windows, actions=actions,
         first_action_completed=completed, min_distance_m=min_distance, contacts=int(world.contacts()),
         dropped_frames=dropped, duration_s=float(world.t) - t0, sensing=sensing, error=error,
+        segments_mined=segments,
     )
     for obs in observers:
         obs.end_trial(record)
@@ -219,19 +222,25 @@ class ClosedLoop:
     policy: Any
     recognizer: Any
     sensing: str = "rendered"
-    miner: Any = None
+    miner_factory: Callable[[TrialSpec], Any] | None = None   # a fresh SegmentMiner per trial
     camera: Camera | None = None
+    on_close: Callable[[], None] | None = None
 
     def run(self, spec: TrialSpec, config: TrialConfig = TrialConfig(), observers: Sequence[TrialObserver] = ()) -> TrialRecord:
         """Run one trial in this loop."""
-        return run_trial(self.world, self.stack, self.policy, spec, config, camera=self.camera,
-                         miner=self.miner, observers=observers, sensing=self.sensing)
+        miner = self.miner_factory(spec) if self.miner_factory is not None else None
+        try:
+            return run_trial(self.world, self.stack, self.policy, spec, config, camera=self.camera,
+                             miner=miner, observers=observers, sensing=self.sensing)
+        finally:
+            if miner is not None:
+                miner.close()
 
     def close(self) -> None:
-        """Release the world (renderer) and the miner."""
-        if self.miner is not None:
-            self.miner.close()
+        """Release the world (renderer) and whatever the miners wrote into."""
         self.world.close()
+        if self.on_close is not None:
+            self.on_close()
 
 
 def make_closed_loop(
@@ -240,7 +249,8 @@ def make_closed_loop(
     sensing: str = "rendered",
     policy_params: Any = None,
     world_seed: int = 0,
-    miner: Any = None,
+    miner_factory: Callable[[TrialSpec], Any] | None = None,
+    on_close: Callable[[], None] | None = None,
     detector_wrapper=None,
     tracker_wrapper=None,
     pose_wrapper=None,
@@ -265,4 +275,4 @@ def make_closed_loop(
     stack = PerceptionStack(detector, tracker, pose, recognizer)
     policy = ConservativePolicy(policy_params if policy_params is not None else ConservativeParams())
     return ClosedLoop(world=world, stack=stack, policy=policy, recognizer=recognizer, sensing=sensing,
-                      miner=miner, camera=camera)
+                      miner_factory=miner_factory, camera=camera, on_close=on_close)
