@@ -1,0 +1,650 @@
+"""The Unitree G1 behind sg's Robot interface, over unitree_sdk2 (imported lazily) or a dry-run log.
+
+Behaviour -> SDK mapping:
+
+| behaviour   | base (LocoClient)                          | upper body                                   |
+|-------------|--------------------------------------------|----------------------------------------------|
+| APPROACH    | Move toward the person until ``stop_at``   | -                                            |
+| HALT        | StopMove at once; pending actions dropped  | built-in arm action released                 |
+| WAVE_BACK   | StopMove                                   | LocoClient.WaveHand                          |
+| WAIT        | StopMove, hold position                    | -                                            |
+| HANDSHAKE   | approach, then StopMove                    | LocoClient.ShakeHand(0), hold, ShakeHand(1)  |
+| SALUTE      | approach, then StopMove                    | rt/arm_sdk keyframes (no built-in action)    |
+| ACKNOWLEDGE | approach, then StopMove                    | rt/arm_sdk keyframes (a thumbs-up and a nod) |
+
+Safety on the robot side, whatever the policy says: forward speed, turn rate and
+acceleration are clipped; no forward motion while anyone is measured closer than the
+social distance (1.0 m) or while the approach would end closer than that; the forward
+travel of one approach never exceeds the distance measured when it was commanded minus
+``stop_at``; every Move lasts only ``move_lease_s`` on the robot, so a dead process stops
+the base by itself; a watchdog stops the base when no fresh prediction arrived for
+``watchdog_s`` (0.5 s); ``close()`` (also at interpreter exit) sends StopMove.
+
+The SDK sits behind ``RobotLink``: ``DryRunLink`` logs every call without sending, and
+``UnitreeSdkLink`` talks DDS (the real robot on domain 0, the simulator's bridge on domain 1
+over loopback). Time comes from an injected clock; ``tick(now)`` runs the control step and
+the watchdog, either from ``start()``'s thread (hardware) or from the caller's loop (sim).
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+from sg.robot import SOCIAL_DISTANCE_M
+from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
+
+log = logging.getLogger(__name__)
+
+# --- SDK facts (shared/reference/g1/README.md §6) -------------------------------------------
+SPORT_SERVICE, SPORT_API_VERSION = "sport", "1.0.0.0"
+ARM_SERVICE, ARM_API_VERSION = "arm", "1.0.0.14"
+API_SET_VELOCITY, API_SET_TASK = 7105, 7106        # sport service
+API_EXECUTE_ACTION = 7106                           # arm service
+TASK_WAVE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW = 0, 2, 3
+ARM_ACTION_RELEASE = 99
+RPC_TIMEOUT_CODE = 3104
+ARM_SDK_TOPIC, LOWSTATE_TOPIC, SPORTSTATE_TOPIC = "rt/arm_sdk", "rt/lowstate", "rt/sportmodestate"
+ARM_SDK_WEIGHT_INDEX = 29                           # motor_cmd[29].q is the arm_sdk blend weight
+UPPER_BODY = tuple(range(12, 29))                   # waist yaw/roll/pitch + both arms, motor order
+SDK_INSTALL_HINT = (
+    "install unitree_sdk2py from source on the robot-side computer: `git clone "
+    "https://github.com/unitreerobotics/unitree_sdk2_python && cd unitree_sdk2_python && pip install -e .` "
+    "(Python 3.10 has cyclonedds 0.10.2 wheels; on 3.11 set CYCLONEDDS_HOME to a cyclonedds 0.10 install, "
+    "or for loopback simulation `pip install cyclonedds==11.0.1 && pip install --no-deps unitree-sdk2==1.0.1`)"
+)
+
+# Upper-body keyframes for motions the G1 has no built-in action for: (time s, {motor index: q rad}).
+# Right-arm conventions: shoulder_pitch < 0 raises the arm forward, shoulder_roll < 0 abducts it.
+_STAND_UPPER = {15: 0.2, 16: 0.2, 18: 1.28, 22: 0.2, 23: -0.2, 25: 1.28}
+_SALUTE = {22: -1.35, 23: -1.1, 24: 1.2, 25: -0.9}
+_THUMB = {22: -0.35, 23: -0.15, 25: -0.9, 26: -1.4}
+ARM_SDK_MOTIONS: dict[Behavior, tuple[tuple[float, dict[int, float]], ...]] = {
+    Behavior.SALUTE: ((0.0, {}), (1.0, _SALUTE), (2.5, _SALUTE), (3.4, {})),
+    Behavior.ACKNOWLEDGE: ((0.0, {}), (0.8, _THUMB), (1.2, {**_THUMB, 14: 0.15}), (1.6, _THUMB),
+                           (2.0, {**_THUMB, 14: 0.15}), (2.4, _THUMB), (3.2, {})),
+}
+
+
+def upper_body_targets(behavior: Behavior, t: float) -> np.ndarray:
+    """(17,) arm_sdk joint targets (motor order 12..28) of an arm_sdk motion at ``t`` s after its start."""
+    keys = ARM_SDK_MOTIONS[behavior]
+    stand = np.array([_STAND_UPPER.get(i, 0.0) for i in UPPER_BODY])
+    t = min(max(t, 0.0), keys[-1][0])
+    for (t0, k0), (t1, k1) in zip(keys[:-1], keys[1:]):
+        if t0 <= t <= t1:
+            s = 0.5 - 0.5 * math.cos(math.pi * (t - t0) / max(t1 - t0, 1e-9))
+            a = stand.copy()
+            b = stand.copy()
+            for i, q in k0.items():
+                a[i - UPPER_BODY[0]] = q
+            for i, q in k1.items():
+                b[i - UPPER_BODY[0]] = q
+            return (1 - s) * a + s * b
+    return stand
+
+
+# --- the link seam ------------------------------------------------------------------------
+
+
+class RobotLink(Protocol):
+    """The few SDK calls G1Robot needs; each returns the SDK's code (0 = ok) where the SDK has one."""
+
+    def move(self, vx: float, vy: float, vyaw: float, duration: float) -> int:
+        """LocoClient.SetVelocity: m/s, m/s, rad/s, held for ``duration`` s by the robot."""
+        ...
+
+    def stop_move(self) -> int:
+        """LocoClient.StopMove."""
+        ...
+
+    def set_task(self, task_id: int) -> int:
+        """LocoClient.SetTaskId (0 wave hand, 2 shake hand reach out, 3 withdraw)."""
+        ...
+
+    def arm_action(self, action_id: int) -> int:
+        """G1ArmActionClient.ExecuteAction (99 releases the arm)."""
+        ...
+
+    def arm_sdk(self, q: np.ndarray, weight: float) -> None:
+        """One rt/arm_sdk command: (17,) upper-body targets, blend weight in [0, 1]."""
+        ...
+
+    def odometry(self) -> tuple[float, float, float, float] | None:
+        """(x, y, yaw, speed) of the base from the robot's state stream, or None when unknown."""
+        ...
+
+    def close(self) -> None:
+        """Release the connection."""
+        ...
+
+
+class DryRunLink:
+    """Logs every call instead of sending it; ``calls`` keeps them for inspection."""
+
+    def __init__(self, logger: logging.Logger = log):
+        self.calls: list[tuple[str, tuple]] = []
+        self._log = logger
+
+    def _record(self, name: str, *args) -> int:
+        self.calls.append((name, args))
+        if name != "arm_sdk":  # 50 Hz stream: logged at debug level only
+            self._log.info("dry-run %s%s", name, tuple(round(a, 3) if isinstance(a, float) else a for a in args))
+        else:
+            self._log.debug("dry-run arm_sdk weight=%.2f", args[1])
+        return 0
+
+    def move(self, vx: float, vy: float, vyaw: float, duration: float) -> int:
+        return self._record("move", float(vx), float(vy), float(vyaw), float(duration))
+
+    def stop_move(self) -> int:
+        return self._record("stop_move")
+
+    def set_task(self, task_id: int) -> int:
+        return self._record("set_task", int(task_id))
+
+    def arm_action(self, action_id: int) -> int:
+        return self._record("arm_action", int(action_id))
+
+    def arm_sdk(self, q: np.ndarray, weight: float) -> None:
+        self._record("arm_sdk", np.asarray(q, np.float64).copy(), float(weight))
+
+    def odometry(self) -> None:
+        return None
+
+    def close(self) -> None:
+        self._record("close")
+
+
+# --- the real SDK -----------------------------------------------------------------------------
+
+_dds_lock = threading.Lock()
+_dds_domain: tuple[int, str | None] | None = None
+
+
+def import_sdk():
+    """The unitree_sdk2py package, or an ImportError saying how to install it."""
+    try:
+        import unitree_sdk2py  # noqa: F401
+        from unitree_sdk2py.core import channel  # noqa: F401
+    except ImportError as exc:
+        raise ImportError(f"the G1 backend needs unitree_sdk2py ({exc}); {SDK_INSTALL_HINT}") from exc
+    return unitree_sdk2py
+
+
+def init_dds(domain_id: int, interface: str | None) -> None:
+    """ChannelFactoryInitialize once per process (a second, different domain is an error)."""
+    global _dds_domain
+    import_sdk()
+    from unitree_sdk2py.core.channel import ChannelFactoryInitialize
+
+    with _dds_lock:
+        if _dds_domain is None:
+            ChannelFactoryInitialize(domain_id, interface)
+            _dds_domain = (domain_id, interface)
+        elif _dds_domain != (domain_id, interface):
+            raise RuntimeError(f"DDS already initialised on domain {_dds_domain[0]} interface {_dds_domain[1]!r}; "
+                               f"cannot switch to domain {domain_id} interface {interface!r} in one process")
+
+
+def _rpc_clients():
+    """(LocoClient-like, ArmActionClient-like) classes: the SDK's own, else thin ones on its RPC base.
+
+    The PyPI wheel 1.0.1 ships ``unitree_sdk2py.rpc`` but not the ``g1`` package; the
+    fallbacks send the same service names, API ids, versions and JSON parameters.
+    """
+    try:
+        from unitree_sdk2py.g1.arm.g1_arm_action_client import G1ArmActionClient
+        from unitree_sdk2py.g1.loco.g1_loco_client import LocoClient
+        return LocoClient, G1ArmActionClient
+    except ImportError:
+        pass
+    from unitree_sdk2py.rpc.client import Client
+
+    class SportClient(Client):
+        def __init__(self):
+            super().__init__(SPORT_SERVICE, False)
+
+        def Init(self):
+            self._SetApiVerson(SPORT_API_VERSION)
+            self._RegistApi(API_SET_VELOCITY, 0)
+            self._RegistApi(API_SET_TASK, 0)
+
+        def SetVelocity(self, vx, vy, omega, duration=1.0):
+            return self._Call(API_SET_VELOCITY, json.dumps({"velocity": [vx, vy, omega], "duration": duration}))[0]
+
+        def StopMove(self):
+            return self.SetVelocity(0.0, 0.0, 0.0)
+
+        def SetTaskId(self, task_id):
+            return self._Call(API_SET_TASK, json.dumps({"data": task_id}))[0]
+
+    class ArmClient(Client):
+        def __init__(self):
+            super().__init__(ARM_SERVICE, False)
+
+        def Init(self):
+            self._SetApiVerson(ARM_API_VERSION)
+            self._RegistApi(API_EXECUTE_ACTION, 0)
+
+        def ExecuteAction(self, action_id):
+            return self._Call(API_EXECUTE_ACTION, json.dumps({"data": action_id}))[0]
+
+    return SportClient, ArmClient
+
+
+class UnitreeSdkLink:
+    """RobotLink over unitree_sdk2py: sport and arm RPC clients, the rt/arm_sdk publisher, odometry."""
+
+    def __init__(self, domain_id: int = 0, interface: str | None = None, rpc_timeout_s: float = 1.0):
+        init_dds(domain_id, interface)
+        from unitree_sdk2py.core.channel import ChannelPublisher, ChannelSubscriber
+        from unitree_sdk2py.idl.default import unitree_hg_msg_dds__LowCmd_
+        from unitree_sdk2py.idl.unitree_go.msg.dds_ import SportModeState_
+        from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowCmd_
+
+        loco_cls, arm_cls = _rpc_clients()
+        self._loco = loco_cls()
+        self._loco.SetTimeout(rpc_timeout_s)
+        self._loco.Init()
+        self._arm = arm_cls()
+        self._arm.SetTimeout(rpc_timeout_s)
+        self._arm.Init()
+        self._arm_pub = ChannelPublisher(ARM_SDK_TOPIC, LowCmd_)
+        self._arm_pub.Init()
+        self._new_lowcmd = unitree_hg_msg_dds__LowCmd_
+        self._odom: tuple[float, float, float, float] | None = None
+        self._odom_sub = ChannelSubscriber(SPORTSTATE_TOPIC, SportModeState_)
+        self._odom_sub.Init(self._on_sport_state, 10)
+        self._crc = self._make_crc()
+
+    @staticmethod
+    def _make_crc():
+        try:
+            from unitree_sdk2py.utils.crc import CRC
+            return CRC()
+        except OSError:  # the PyPI wheel lacks crc_amd64.so: fine for the simulator, which does not check
+            log.warning("unitree_sdk2py has no CRC library; rt/arm_sdk goes out without CRC (the real robot rejects that)")
+            return None
+
+    def _on_sport_state(self, msg) -> None:
+        x, y = float(msg.position[0]), float(msg.position[1])
+        yaw = float(msg.imu_state.rpy[2])
+        self._odom = (x, y, yaw, float(math.hypot(msg.velocity[0], msg.velocity[1])))
+
+    def move(self, vx: float, vy: float, vyaw: float, duration: float) -> int:
+        return int(self._loco.SetVelocity(float(vx), float(vy), float(vyaw), float(duration)) or 0)
+
+    def stop_move(self) -> int:
+        return int(self._loco.SetVelocity(0.0, 0.0, 0.0, 1.0) or 0)
+
+    def set_task(self, task_id: int) -> int:
+        return int(self._loco.SetTaskId(int(task_id)) or 0)
+
+    def arm_action(self, action_id: int) -> int:
+        return int(self._arm.ExecuteAction(int(action_id)) or 0)
+
+    def arm_sdk(self, q: np.ndarray, weight: float) -> None:
+        msg = self._new_lowcmd()
+        for k, i in enumerate(UPPER_BODY):
+            cmd = msg.motor_cmd[i]
+            cmd.mode, cmd.q, cmd.dq, cmd.tau, cmd.kp, cmd.kd = 1, float(q[k]), 0.0, 0.0, 60.0, 1.5
+        msg.motor_cmd[ARM_SDK_WEIGHT_INDEX].q = float(min(max(weight, 0.0), 1.0))
+        if self._crc is not None:
+            msg.crc = self._crc.Crc(msg)
+        self._arm_pub.Write(msg)
+
+    def odometry(self) -> tuple[float, float, float, float] | None:
+        return self._odom
+
+    def close(self) -> None:
+        self._odom_sub.Close()
+        self._arm_pub.Close()
+
+
+# --- the robot ----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class G1RobotConfig:
+    """Limits and timings of the G1 backend (distances in metres, speeds in m/s and rad/s)."""
+
+    max_forward_speed: float = 0.3
+    max_turn_rate: float = 0.5
+    max_accel: float = 0.5                 # forward speed changes at most this much per second
+    min_forward_speed: float = 0.1         # floor while approaching, so the last centimetres don't crawl
+    approach_gain: float = 0.6             # forward speed per metre still to go
+    turn_gain: float = 1.5                 # turn rate per radian of bearing to the person
+    social_distance_m: float = SOCIAL_DISTANCE_M
+    arrive_tolerance_m: float = 0.05
+    distance_timeout_s: float = 0.5        # an approach stops when the person's distance is older than this
+    watchdog_s: float = 0.5                # no fresh prediction for this long: stop the base
+    move_lease_s: float = 0.5              # duration of every Move; the robot stops itself when we go silent
+    control_hz: float = 50.0
+    wave_s: float = 4.0                    # how long WaveHand keeps the robot busy
+    handshake_hold_s: float = 3.0
+    handshake_withdraw_s: float = 1.5
+    wait_s: float = 1.0                    # WAIT holds position (busy) this long
+    arm_fade_s: float = 0.5                # arm_sdk blend weight ramps in/out over this
+    image_width: int = 640                 # camera geometry for the bearing to a person's box
+    hfov_rad: float = math.radians(54.9)   # D435 colour at 640x480 (centred 4:3 crop of 69.4 x 42.5 deg)
+
+    def __post_init__(self) -> None:
+        for name in ("max_forward_speed", "max_turn_rate", "max_accel", "watchdog_s", "move_lease_s", "control_hz",
+                     "distance_timeout_s", "arm_fade_s", "hfov_rad"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"G1RobotConfig.{name} must be a positive number, got {value!r}")
+        if self.social_distance_m < SOCIAL_DISTANCE_M:
+            raise ValueError(f"G1RobotConfig.social_distance_m must be >= {SOCIAL_DISTANCE_M} m, got {self.social_distance_m}")
+        if self.max_forward_speed > 1.0:
+            raise ValueError(f"G1RobotConfig.max_forward_speed {self.max_forward_speed} m/s is above the greeter's 1.0 m/s cap")
+
+
+@dataclass
+class _Person:
+    distance: float
+    bearing: float
+    t: float
+
+
+@dataclass
+class _Plan:
+    """The behaviour in progress: an optional approach, then an optional upper-body phase."""
+
+    command: Command
+    started: float
+    approach: bool
+    budget_m: float = 0.0                 # forward travel still allowed
+    phase: str = "approach"               # approach | act | done
+    act_started: float = float("nan")
+    steps: list = field(default_factory=list)
+
+
+class G1Robot:
+    """sg Robot for the Unitree G1: executes greeter commands through a RobotLink, with robot-side safety."""
+
+    def __init__(self, link: RobotLink, config: G1RobotConfig = G1RobotConfig(), clock: Callable[[], float] = time.monotonic):
+        self.link = link
+        self.config = config
+        self._clock = clock
+        self._lock = threading.RLock()
+        self._people: dict[int, _Person] = {}
+        self._last_fresh = float("-inf")
+        self._plan: _Plan | None = None
+        self._behavior = Behavior.NONE
+        self._vx = 0.0
+        self._vyaw = 0.0
+        self._last_tick: float | None = None
+        self._pose = [0.0, 0.0, 0.0]       # dead-reckoned x, y, yaw when the link has no odometry
+        self._busy_until = float("-inf")
+        self._arm_builtin = False
+        self._thread: threading.Thread | None = None
+        self._running = False
+        self._closed = False
+        self.events: list[tuple[float, str]] = []  # (time, what happened): safety stops and phase changes
+        atexit.register(self.close)
+
+    @classmethod
+    def dry_run(cls, config: G1RobotConfig = G1RobotConfig(), clock: Callable[[], float] = time.monotonic) -> "G1Robot":
+        """A G1Robot whose every SDK call is logged, not sent."""
+        return cls(DryRunLink(), config, clock)
+
+    @classmethod
+    def over_dds(cls, domain_id: int = 0, interface: str | None = None, config: G1RobotConfig = G1RobotConfig(),
+                 clock: Callable[[], float] = time.monotonic) -> "G1Robot":
+        """A G1Robot on the real SDK: domain 0 + the robot's NIC, or domain 1 + "lo" for the simulator."""
+        return cls(UnitreeSdkLink(domain_id, interface), config, clock)
+
+    # --- inputs -----------------------------------------------------------------------------
+
+    def observe(self, now: float, people: Sequence, fresh_prediction: bool) -> None:
+        """Feed the latest perception: people (``track_id``, ``distance``, ``xyxy``, ``last_seen``), and
+        whether the recognizer produced a prediction this frame (the watchdog's heartbeat)."""
+        with self._lock:
+            if fresh_prediction:
+                self._last_fresh = float(now)
+            for p in people:
+                if not math.isfinite(float(p.distance)) or float(p.last_seen) < now - self.config.distance_timeout_s:
+                    continue
+                cx = 0.5 * (float(p.xyxy[0]) + float(p.xyxy[2]))
+                self._people[int(p.track_id)] = _Person(float(p.distance), self._bearing(cx), float(p.last_seen))
+
+    def _bearing(self, cx: float) -> float:
+        """Radians to a pixel column, positive to the robot's left (image x grows to the right)."""
+        f = 0.5 * self.config.image_width / math.tan(0.5 * self.config.hfov_rad)
+        return -math.atan((cx - 0.5 * self.config.image_width) / f)
+
+    def execute(self, command: Command) -> None:
+        """Start a behaviour; HALT stops the base before returning."""
+        with self._lock:
+            now = float(command.t)
+            if command.behavior == Behavior.NONE:
+                return
+            if command.behavior == Behavior.HALT:
+                self._halt(now, f"HALT ({command.reason})" if command.reason else "HALT")
+                return
+            self._cancel_arm(now)
+            approach = command.behavior in APPROACHING_BEHAVIORS
+            plan = _Plan(command, now, approach)
+            if approach:
+                stop_at = max(float(command.stop_at), self.config.social_distance_m)
+                target = float(command.target_distance)
+                if not math.isfinite(target):
+                    person = self._people.get(command.track_id) if command.track_id is not None else None
+                    target = person.distance if person else float("nan")
+                if not math.isfinite(target):
+                    self._event(now, f"{command.behavior.value}: refused, distance to the person unknown")
+                    self._stop_base(now)
+                    return
+                plan.budget_m = max(0.0, target - stop_at)
+            else:
+                self._stop_base(now)
+                plan.phase = "act"
+            self._plan = plan
+            self._behavior = command.behavior
+            if plan.phase == "act":
+                self._start_act(now)
+
+    # --- control step -------------------------------------------------------------------------
+
+    def tick(self, now: float | None = None) -> None:
+        """One control step: watchdog, safety checks, approach velocity, arm phases, arm_sdk stream."""
+        with self._lock:
+            now = self._clock() if now is None else float(now)
+            dt = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
+            self._last_tick = now
+            self._integrate(dt)
+            plan = self._plan
+            if plan is None:
+                return
+            if plan.phase == "approach":
+                self._approach_step(now, dt, plan)
+            if plan.phase == "act":
+                self._act_step(now, plan)
+
+    def _approach_step(self, now: float, dt: float, plan: _Plan) -> None:
+        cfg = self.config
+        cmd = plan.command
+        stop_at = max(float(cmd.stop_at), cfg.social_distance_m)
+        if now - self._last_fresh > cfg.watchdog_s:
+            self._halt(now, f"watchdog: no fresh prediction for {now - self._last_fresh:.2f} s")
+            return
+        person = self._people.get(cmd.track_id) if cmd.track_id is not None else None
+        if person is None or now - person.t > cfg.distance_timeout_s:
+            self._halt(now, "approach: the person's distance is not fresh")
+            return
+        nearest = min((p.distance for p in self._people.values() if now - p.t <= cfg.distance_timeout_s), default=math.inf)
+        if nearest < cfg.social_distance_m:
+            self._halt(now, f"social distance: a person at {nearest:.2f} m")
+            return
+        remaining = min(person.distance - stop_at, plan.budget_m)
+        if remaining <= cfg.arrive_tolerance_m:
+            self._stop_base(now)
+            self._event(now, f"approach arrived at {person.distance:.2f} m")
+            plan.phase = "act"
+            self._start_act(now)
+            return
+        target_vx = min(cfg.max_forward_speed, max(cfg.min_forward_speed, cfg.approach_gain * remaining))
+        vx = min(target_vx, self._vx + cfg.max_accel * max(dt, 1.0 / cfg.control_hz))
+        vyaw = float(np.clip(cfg.turn_gain * person.bearing, -cfg.max_turn_rate, cfg.max_turn_rate))
+        self._send_move(vx, vyaw)
+
+    def _start_act(self, now: float) -> None:
+        plan = self._plan
+        behavior = plan.command.behavior
+        plan.act_started = now
+        cfg = self.config
+        if behavior == Behavior.WAVE_BACK:
+            self._call("set_task", TASK_WAVE)
+            self._arm_builtin = True
+            self._busy_until = now + cfg.wave_s
+        elif behavior == Behavior.HANDSHAKE:
+            self._call("set_task", TASK_SHAKE_REACH)
+            self._arm_builtin = True
+            plan.steps = [(now + cfg.handshake_hold_s, "set_task", TASK_SHAKE_WITHDRAW)]
+            self._busy_until = now + cfg.handshake_hold_s + cfg.handshake_withdraw_s
+        elif behavior in ARM_SDK_MOTIONS:
+            self._busy_until = now + ARM_SDK_MOTIONS[behavior][-1][0] + 2 * cfg.arm_fade_s
+        elif behavior == Behavior.WAIT:
+            self._busy_until = now + cfg.wait_s
+        else:  # APPROACH: arriving is the whole behaviour
+            self._busy_until = now
+
+    def _act_step(self, now: float, plan: _Plan) -> None:
+        for step in [s for s in plan.steps if s[0] <= now]:
+            plan.steps.remove(step)
+            self._call(step[1], step[2])
+        behavior = plan.command.behavior
+        if behavior in ARM_SDK_MOTIONS:
+            fade = self.config.arm_fade_s
+            t = now - plan.act_started
+            motion_t = t - fade
+            duration = ARM_SDK_MOTIONS[behavior][-1][0]
+            weight = min(1.0, t / fade, max(0.0, (duration + 2 * fade - t) / fade))
+            self.link.arm_sdk(upper_body_targets(behavior, motion_t), max(0.0, weight))
+        if now >= self._busy_until and not plan.steps:
+            self._arm_builtin = False
+            plan.phase = "done"
+            self._plan = None
+            self._event(now, f"{behavior.value} done")
+
+    # --- motion primitives ----------------------------------------------------------------------
+
+    def _send_move(self, vx: float, vyaw: float) -> None:
+        cfg = self.config
+        vx = float(np.clip(vx, 0.0, cfg.max_forward_speed))  # the greeter never walks backwards or sideways
+        vyaw = float(np.clip(vyaw, -cfg.max_turn_rate, cfg.max_turn_rate))
+        self._vx, self._vyaw = vx, vyaw
+        self._call("move", vx, 0.0, vyaw, cfg.move_lease_s)
+
+    def _stop_base(self, now: float) -> None:
+        was_moving = self._vx != 0.0 or self._vyaw != 0.0
+        self._vx = self._vyaw = 0.0
+        code = self._call("stop_move")
+        if code != 0:  # one retry: a lost StopMove is the one call that must not be lost
+            code = self._call("stop_move")
+        if was_moving:
+            self._event(now, "base stopped")
+
+    def _cancel_arm(self, now: float) -> None:
+        plan = self._plan
+        if plan is not None and plan.command.behavior in ARM_SDK_MOTIONS and plan.phase == "act":
+            self.link.arm_sdk(upper_body_targets(plan.command.behavior, 0.0), 0.0)  # hand the arms back
+        if self._arm_builtin:
+            self._call("arm_action", ARM_ACTION_RELEASE)
+            self._arm_builtin = False
+
+    def _halt(self, now: float, reason: str) -> None:
+        self._stop_base(now)
+        self._cancel_arm(now)
+        self._plan = None
+        self._busy_until = float("-inf")
+        self._behavior = Behavior.HALT
+        self._event(now, reason)
+
+    def _call(self, name: str, *args) -> int:
+        try:
+            code = getattr(self.link, name)(*args)
+        except Exception as exc:  # a link failure must never leave the caller's loop dead
+            log.error("G1 link %s%s failed: %s", name, args, exc)
+            return -1
+        if code:
+            log.warning("G1 link %s%s returned code %s%s", name, args, code, " (RPC timeout)" if code == RPC_TIMEOUT_CODE else "")
+        return int(code or 0)
+
+    def _integrate(self, dt: float) -> None:
+        yaw = self._pose[2]
+        self._pose[0] += self._vx * math.cos(yaw) * dt
+        self._pose[1] += self._vx * math.sin(yaw) * dt
+        self._pose[2] += self._vyaw * dt
+        plan = self._plan
+        if plan is not None and plan.phase == "approach":
+            plan.budget_m = max(0.0, plan.budget_m - self._vx * dt)
+
+    def _event(self, now: float, what: str) -> None:
+        self.events.append((float(now), what))
+        log.info("G1 t=%.2f %s", now, what)
+
+    # --- state and lifecycle ----------------------------------------------------------------------
+
+    def state(self) -> RobotState:
+        """Busy while a behaviour runs; moving while a non-zero velocity is commanded."""
+        with self._lock:
+            now = self._last_tick if self._last_tick is not None else self._clock()
+            odom = self.link.odometry()
+            if odom is not None:
+                x, y, yaw, speed = odom
+            else:
+                x, y, yaw = self._pose
+                speed = abs(self._vx)
+            moving = self._vx != 0.0 or self._vyaw != 0.0
+            busy = self._plan is not None
+            return RobotState(t=float(now), busy=busy, moving=moving, behavior=self._behavior,
+                              base_xy=(float(x), float(y)), base_yaw=float(yaw), base_speed=float(speed))
+
+    def start(self) -> None:
+        """Run ``tick`` on the injected clock at ``control_hz`` in a background thread (hardware)."""
+        if self._thread is not None:
+            return
+        self._running = True
+        self._thread = threading.Thread(target=self._loop, name="G1Robot.tick", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        period = 1.0 / self.config.control_hz
+        while self._running:
+            self.tick()
+            time.sleep(period)
+
+    def close(self) -> None:
+        """Stop the control thread, send StopMove, release the arms and the link (safe to call twice)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._running = False
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        with self._lock:
+            now = self._last_tick if self._last_tick is not None else 0.0
+            self._stop_base(now)
+            self._cancel_arm(now)
+            self._plan = None
+        try:
+            self.link.close()
+        finally:
+            atexit.unregister(self.close)
+
+    def __enter__(self) -> "G1Robot":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
