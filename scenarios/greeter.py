@@ -247,7 +247,7 @@ def resolved_config(config: GreeterConfig, specs: Sequence[TrialSpec], recognize
     """The run's config as written to config.json."""
     d = asdict(config)
     d["gestures"] = list(config.gestures)
-    d["policy"] = asdict(policy_params) if hasattr(policy_params, "__dataclass_fields__") else policy_params
+    d["policy"] = policy_params.to_dict() if hasattr(policy_params, "to_dict") else asdict(policy_params)
     d["policy_file"] = config.policy
     d["model_version"] = recognizer_version
     d["n_trials"] = len(specs)
@@ -269,9 +269,9 @@ def merge_rerun_parts(parts_dir: Path, out: Path) -> None:
 def run_protocol(config: GreeterConfig, *, progress: bool = True, title: str = "Live closed-loop protocol (P5)",
                  scenario: str = "greeter") -> tuple[RunFolder, dict, list[TrialRecord]]:
     """Build the trials, run them, write the run folder; returns (folder, summary, records)."""
-    specs = build_specs(config)
-    recognizer = load_recognizer(config.checkpoint)   # fail fast, before any process starts
+    recognizer = load_recognizer(config.checkpoint)   # fail fast, before any trial is built
     params = load_policy_params(config.policy)
+    specs = build_specs(config)
     run = RunFolder(config.out, scenario)
     resolved = resolved_config(config, specs, str(getattr(recognizer, "version", "?")), params)
     run.write_config(resolved)
