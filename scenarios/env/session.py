@@ -2,8 +2,9 @@
 
 The session owns the bookkeeping both environment variants share, with the rules of
 ``scenarios.trial.run_trial`` (the P5 trial of ``scenarios.greeter``) so a policy tuned here is
-judged the same way there: which behaviours the robot executed (a command other than halt is
-not sent while the robot is busy, as the robot would not take it), when the first one finished
+judged the same way there: which behaviours the robot executed (every command is sent; the
+robot replaces the running behaviour, and a second command before the first finished marks the
+first as interrupted, hence not completed), when the first one finished
 and whether it completed, the closest robot-person distance, safety violations, the windows
 classified on the participant, the trial's reward and its P5 record (``score_trial``).
 
@@ -167,13 +168,11 @@ class Session:
     # --- acting -------------------------------------------------------------------------------
 
     def command(self, command: Command | None) -> float:
-        """Send a command (if the robot would take it); returns the reward it earned now."""
+        """Send a command to the robot; returns the reward it earned now."""
         tr = self.trial
         if command is None or tr.ended or Behavior(command.behavior) is Behavior.NONE:
             return 0.0
         behavior = Behavior(command.behavior)
-        if self.backend.robot_state().busy and behavior is not Behavior.HALT:
-            return 0.0
         if behavior in APPROACHING_BEHAVIORS and not command.stop_at >= SOCIAL_DISTANCE_M:
             command = Command(behavior, command.t, command.track_id, command.target_distance,
                               SOCIAL_DISTANCE_M, command.reason)

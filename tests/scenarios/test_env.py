@@ -127,21 +127,27 @@ def test_approach_stops_at_the_commanded_distance_and_never_closer():
         total += session.tick()
     record = session.record()
     assert record.first_action == "approach" and record.success
-    assert 1.0 <= record.min_distance_m < 1.01
+    assert 1.0 <= record.min_distance_m <= 1.0 + 0.01 + 0.005 + 1e-6   # safety margin, arrival tolerance
     assert total == RewardConfig().correct
 
 
-def test_kinematic_robot_halts_at_once_and_ignores_commands_while_busy():
+def test_kinematic_robot_halts_at_once_and_plays_arm_motions_after_arriving():
     robot = KinematicRobot()
     robot.execute(Command(Behavior.APPROACH, 0.0, 1, 2.0))
     for _ in range(30):
         robot.advance(1 / 30, 2.0 - robot.travelled)
     assert robot.state().moving and robot.state().busy
-    robot.execute(Command(Behavior.WAVE_BACK, 1.0, 1))
-    assert robot.state().behavior is Behavior.APPROACH
     robot.execute(Command(Behavior.HALT, 1.0, 1))
     state = robot.state()
     assert not state.moving and not state.busy and state.base_speed == 0.0
+    robot.execute(Command(Behavior.HANDSHAKE, 1.0, 1, 2.0 - robot.travelled))
+    steps = 0
+    while robot.busy and steps < 600:
+        robot.advance(1 / 30, 2.0 - robot.travelled)
+        steps += 1
+    arm_s = robot.config.arm_durations["handshake"]
+    assert 1.0 <= 2.0 - robot.travelled <= 1.0 + robot.config.safety_margin + robot.config.arrive_tol + 1e-9
+    assert steps / 30 > arm_s   # walked, then shook hands
 
 
 @pytest.mark.parametrize("env_id,action_of", [
