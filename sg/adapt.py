@@ -1,0 +1,212 @@
+"""Offline adaptation (paper §3.3, §4.3): expand K -> K_new, rehearsal fine-tune, validation gate.
+
+``python -m sg.adapt --base BASE.safetensors --rehearsal LAB.npz --pseudo PSEUDO.npz
+--validation HELDOUT.npz --out NEW.safetensors`` expands the base classifier to the new
+vocabulary (old rows of the fused, body and hand heads copied, new rows initialised),
+fine-tunes it on the original human-labelled windows (rehearsal) plus the verified
+pseudo-labelled windows (lr 0.005, 50 epochs, backbone frozen for the first 5), evaluates
+base and candidate clip by clip on the held-out set, and writes the new checkpoint only when
+the gate passes: original-class accuracy drops by at most 1 point and the new classes improve.
+The gate's figures go into the checkpoint metadata (and, passed or not, into ``--report``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from sg.checkpoint import CheckpointError, load_model, save_checkpoint
+from sg.model import DualStreamGCN
+from sg.recognizer import Recognizer
+from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
+from sg.windows import WindowDataset, WindowDatasetError
+
+
+class AdaptationError(ValueError):
+    """Inputs that cannot be adapted together (vocabularies, layouts, empty sets); names the input and field."""
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    """Fine-tuning and gate settings; defaults are the paper's (Table 7) and PROTOCOLS.md P4."""
+
+    lr: float = 0.005
+    epochs: int = 50
+    freeze_backbone_epochs: int = 5
+    batch_size: int = 64
+    seed: int = 42
+    max_original_drop: float = 0.01     # the gate: original-class clip accuracy may drop by at most 1 point
+    min_new_gain: float = 0.0           # ... and new-class clip accuracy must rise by more than this
+    eval_batch: int = 256
+
+    def __post_init__(self) -> None:
+        if not self.lr > 0:
+            raise ValueError(f"AdaptConfig.lr must be > 0, got {self.lr}")
+        if self.epochs < 1 or not 0 <= self.freeze_backbone_epochs <= self.epochs:
+            raise ValueError(f"AdaptConfig: need epochs >= 1 and 0 <= freeze_backbone_epochs <= epochs, got "
+                             f"{self.epochs} and {self.freeze_backbone_epochs}")
+        if self.batch_size < 1 or self.eval_batch < 1:
+            raise ValueError(f"AdaptConfig: batch sizes must be >= 1, got {self.batch_size}, {self.eval_batch}")
+        if self.max_original_drop < 0:
+            raise ValueError(f"AdaptConfig.max_original_drop must be >= 0, got {self.max_original_drop}")
+
+
+# --- classifier expansion -------------------------------------------------------------------
+
+
+def expand_classifier(model: DualStreamGCN, old_classes: Sequence[str], new_classes: Sequence[str],
+                      seed: int = 0) -> DualStreamGCN:
+    """A K_new-class copy of ``model``: every old class keeps its head rows (by name), new rows are freshly initialised.
+
+    Backbones, projections and attention are copied unchanged, so for the same input the old
+    classes' logits of all three heads are exactly those of ``model``.
+    """
+    old, new = tuple(old_classes), tuple(new_classes)
+    if len(old) != model.num_classes:
+        raise AdaptationError(f"expand_classifier: {len(old)} old class names for a {model.num_classes}-class model")
+    missing = [c for c in old if c not in new]
+    if missing:
+        raise AdaptationError(f"expand_classifier: new vocabulary lacks old class(es) {missing}; adaptation only adds classes")
+    if len(set(new)) != len(new):
+        raise AdaptationError(f"expand_classifier: new vocabulary has duplicates: {list(new)}")
+    torch.manual_seed(seed)  # the new rows' initialisation is the model's own head initialisation, seeded
+    out = DualStreamGCN(model.config, len(new))
+    head_names = {"fused_head", "body_head", "hand_head"}
+    body = {k: v for k, v in model.state_dict().items() if k.split(".")[0] not in head_names}
+    missing_keys, unexpected = out.load_state_dict(body, strict=False)
+    if unexpected or any(k.split(".")[0] not in head_names for k in missing_keys):
+        raise AdaptationError(f"expand_classifier: model layout mismatch (missing {missing_keys}, unexpected {unexpected})")
+    rows = torch.tensor([new.index(c) for c in old])
+    with torch.no_grad():
+        for name in sorted(head_names):
+            src, dst = getattr(model, name), getattr(out, name)
+            dst.weight[rows] = src.weight
+            dst.bias[rows] = src.bias
+    return out.train(model.training)
+
+
+def remap_labels(data: WindowDataset, classes: Sequence[str], source: str = "dataset") -> WindowDataset:
+    """The same windows with labels re-indexed into ``classes`` (every class present must exist there)."""
+    classes = tuple(classes)
+    if data.classes == classes:
+        return data
+    present = sorted(set(data.label.tolist()))
+    unknown = [data.classes[i] for i in present if data.classes[i] not in classes]
+    if unknown:
+        raise AdaptationError(f"{source}: field label uses class(es) {unknown} that are not in {list(classes)}")
+    lut = np.array([classes.index(c) if c in classes else -1 for c in data.classes], np.int64)
+    return WindowDataset(data.body, data.hands, data.face, lut[data.label], data.subject, data.clip, classes,
+                         data.image_size, dict(data.meta))
+
+
+# --- clip-level evaluation ------------------------------------------------------------------
+
+
+def window_probabilities(model: DualStreamGCN, classes: Sequence[str], data: WindowDataset,
+                         target_classes: Sequence[str], batch: int = 256) -> np.ndarray:
+    """Fused softmax of every window, placed in the ``target_classes`` space (classes the model lacks get 0)."""
+    rec = Recognizer(model.eval(), classes)
+    cols = [tuple(target_classes).index(c) for c in classes if c in target_classes]
+    keep = [i for i, c in enumerate(classes) if c in target_classes]
+    out = np.zeros((len(data), len(target_classes)), np.float32)
+    for s in range(0, len(data), batch):
+        fused, _, _ = rec.predict_arrays(data.body[s:s + batch], data.hands[s:s + batch], data.face[s:s + batch])
+        out[s:s + batch][:, cols] = fused[:, keep]
+    return out
+
+
+def clip_predictions(probs: np.ndarray, clip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per clip: the most frequent top-1 class of its windows, ties broken by mean probability.
+
+    Returns (clip ids in first-seen order, predicted class index per clip).
+    """
+    ids, first, inverse = np.unique(clip, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    k = probs.shape[1]
+    votes = np.zeros((len(ids), k))
+    np.add.at(votes, (inverse, probs.argmax(1)), 1.0)
+    mean_p = np.zeros((len(ids), k))
+    np.add.at(mean_p, inverse, probs)
+    mean_p /= np.bincount(inverse, minlength=len(ids))[:, None]
+    pred = np.argmax(votes + 1e-3 * mean_p, axis=1)  # a vote outweighs any probability difference (< 1e-3)
+    return ids[order], pred[order]
+
+
+@dataclass(frozen=True)
+class ClipMetrics:
+    """Paper Table 4 quantities on one test set (fractions in [0, 1]; nan when a group has no clips)."""
+
+    clips: int
+    accuracy: float            # overall clip accuracy in the expanded label space
+    macro_f1: float            # clip macro F1 over the classes present in the test set
+    original_accuracy: float   # clips whose true class is an original class
+    new_accuracy: float        # clips whose true class was added by adaptation
+    per_class: dict[str, float] = field(default_factory=dict)  # clip accuracy (recall) per class
+
+
+def clip_metrics(probs: np.ndarray, data: WindowDataset, original: Sequence[str] = ORIGINAL_CLASSES) -> ClipMetrics:
+    """Clip-level accuracy, macro F1 and original/new accuracies of window probabilities on ``data``."""
+    if len(data) == 0:
+        raise AdaptationError("clip_metrics: the test set is empty")
+    ids, pred = clip_predictions(probs, data.clip)
+    first = {c: i for i, c in reversed(list(enumerate(data.clip.tolist())))}
+    truth = np.array([data.label[first[c]] for c in ids.tolist()])
+    classes = data.classes
+    correct = pred == truth
+    is_orig = np.array([classes[t] in original for t in truth])
+    f1s, per_class = [], {}
+    for k in sorted(set(truth.tolist())):
+        tp = np.sum((pred == k) & (truth == k))
+        fp = np.sum((pred == k) & (truth != k))
+        fn = np.sum((pred != k) & (truth == k))
+        f1s.append(2 * tp / (2 * tp + fp + fn) if tp + fp + fn else 0.0)
+        per_class[classes[k]] = float(tp / (tp + fn))
+    mean = lambda m: float(correct[m].mean()) if m.any() else float("nan")  # noqa: E731
+    return ClipMetrics(len(ids), float(correct.mean()), float(np.mean(f1s)), mean(is_orig), mean(~is_orig), per_class)
+
+
+# --- the validation gate ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GateResult:
+    """Whether a candidate may replace the base model, and the figures the decision rests on."""
+
+    passed: bool
+    reasons: tuple[str, ...]
+    base: ClipMetrics
+    candidate: ClipMetrics
+    max_original_drop: float
+    min_new_gain: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready figures (recorded in the checkpoint metadata)."""
+        return {"passed": self.passed, "reasons": list(self.reasons), "base": asdict(self.base),
+                "candidate": asdict(self.candidate), "max_original_drop": self.max_original_drop,
+                "min_new_gain": self.min_new_gain}
+
+
+def gate(base: ClipMetrics, candidate: ClipMetrics, max_original_drop: float = 0.01,
+         min_new_gain: float = 0.0) -> GateResult:
+    """Pass only if original-class accuracy drops by at most ``max_original_drop`` and new classes improve."""
+    reasons = []
+    drop = base.original_accuracy - candidate.original_accuracy
+    if not np.isfinite(candidate.original_accuracy):
+        reasons.append("the validation set has no original-class clips")
+    elif drop > max_original_drop + 1e-9:
+        reasons.append(f"original-class accuracy dropped {100 * drop:.1f} points "
+                       f"({100 * base.original_accuracy:.1f} -> {100 * candidate.original_accuracy:.1f}; "
+                       f"at most {100 * max_original_drop:.1f} allowed)")
+    base_new = base.new_accuracy if np.isfinite(base.new_accuracy) else 0.0
+    if not np.isfinite(candidate.new_accuracy):
+        reasons.append("the validation set has no new-class clips")
+    elif not candidate.new_accuracy - base_new > min_new_gain:
+        reasons.append(f"new-class accuracy did not improve ({100 * base_new:.1f} -> {100 * candidate.new_accuracy:.1f})")
+    return GateResult(not reasons, tuple(reasons), base, candidate, max_original_drop, min_new_gain)
