@@ -11,7 +11,9 @@ Writes are atomic: both files are written under temporary names, fsynced and ren
 then is the index row inserted in one transaction. A crash or a full disk mid-write therefore
 leaves at most unreferenced files (reported by :meth:`SegmentStore.orphans`, removed by
 :meth:`SegmentStore.sweep`), never an index row that points at a half-written segment, and
-never touches an earlier segment. One process writes a store at a time; any number may read.
+never touches an earlier segment. Several processes may write one store at once (SQLite locks
+the index; their segment ids must differ, which the miner's per-session ids ensure) and any
+number may read; only :meth:`SegmentStore.sweep` needs the writers to be stopped.
 """
 
 from __future__ import annotations
@@ -557,7 +559,7 @@ class SegmentStore:
         return out
 
     def sweep(self) -> list[Path]:
-        """Delete orphaned files (call only while no miner is writing this store); returns them."""
+        """Delete orphaned files (only while no process writes this store: its temporary files look orphaned); returns them."""
         removed = self.orphans()
         for p in removed:
             p.unlink(missing_ok=True)
