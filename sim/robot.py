@@ -27,7 +27,7 @@ class SimRobotConfig:
     max_speed: float = 0.5        # m/s
     max_accel: float = 0.5        # m/s^2
     max_turn_rate: float = 1.0    # rad/s
-    arrive_tol: float = 0.02      # m: an approach has arrived within this of its stop distance
+    arrive_tol: float = 0.005     # m: an approach has arrived within this of its stop distance
     gait_hz: float = 1.6          # leg-swing frequency at full speed
     safety_margin: float = 0.01   # m kept beyond SOCIAL_DISTANCE_M
 
