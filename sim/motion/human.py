@@ -261,7 +261,7 @@ def forward_kinematics(body: Body, pose: Pose) -> np.ndarray:
         anchor_offset = pose.anchor_weight[:, side, None] * np.einsum("tij,tj->ti", hand_rot, local[:, pose.anchor[side]])
         target = neck_base + _apply(chest_rot, pose.wrist_target[:, side]) - anchor_offset
         swivel = pose.swivel[:, side]
-        pole_local = np.stack([-0.35 * np.ones(n), sign * np.sin(swivel), -np.cos(swivel)], -1)
+        pole_local = np.stack([-0.35 * np.cos(swivel) + 0.2 * np.sin(swivel), sign * np.sin(swivel), -np.cos(swivel)], -1)
         elbow, wrist = two_link(shoulder, target, body.upper_arm, body.forearm, _apply(chest_rot, pole_local))
         # The hand may continue the forearm (relaxed wrist) instead of its own direction.
         follow = pose.hand_follow[:, side]

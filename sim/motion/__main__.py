@@ -1,0 +1,132 @@
+"""Command line: ``python -m sim.motion {build, sheet, separability}``.
+
+- ``build --pool lab --out DIR``: write every take of a participant pool as sg-recording/1 files
+  (DIR/<participant>/<gesture>_t<take>.npz) plus DIR/manifest.json;
+- ``sheet --out FILE.png``: a contact sheet of every gesture for a few participants;
+- ``separability``: how well simple classifiers separate the gestures across participants.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from tqdm import tqdm
+
+from sim.motion.gestures import GESTURES, perform
+from sim.motion.participants import POOL_SIZES, make_pool
+from sim.motion.recording import save_recording
+
+
+def _gestures(value: str) -> list[str]:
+    names = [g.strip() for g in value.split(",") if g.strip()]
+    unknown = [g for g in names if g not in GESTURES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown gesture(s) {unknown or value!r}; known: {', '.join(GESTURES)}")
+    return names
+
+
+def _positive_int(value: str) -> int:
+    number = int(value)
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return number
+
+
+def _write_json(path: Path, data: dict) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    with os.fdopen(fd, "w") as handle:
+        json.dump(data, handle, indent=2, sort_keys=True)
+    os.replace(tmp, path)
+
+
+def _build(args: argparse.Namespace) -> int:
+    people = make_pool(args.pool, args.participants)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    jobs = [(p, g, k) for p in people for g in args.gestures for k in range(args.takes)]
+    for person, gesture, take in tqdm(jobs, desc=f"pool {args.pool}", unit="take", disable=args.quiet):
+        rec = perform(person, gesture, take, lead_in_s=args.lead_in, tail_s=args.tail, fps=args.fps)
+        path = save_recording(out / person.participant_id / f"{gesture}_t{take:02d}.npz", rec)
+        files.append({"path": str(path.relative_to(out)), "participant": person.participant_id, "label": gesture,
+                      "take": take, "frames": rec.num_frames, "phases": rec.phases.tolist()})
+    manifest = {
+        "format": "sg-recording-set/1", "pool": args.pool, "fps": args.fps, "takes": args.takes,
+        "gestures": list(args.gestures),
+        "participants": [{"participant_id": p.participant_id, **p.as_meta()} for p in people],
+        "recordings": files,
+    }
+    _write_json(out / "manifest.json", manifest)
+    print(f"wrote {len(files)} recordings of {len(people)} participants to {out}")
+    return 0
+
+
+def _sheet(args: argparse.Namespace) -> int:
+    from sim.motion.sheet import contact_sheet, write_png
+
+    people = make_pool(args.pool)[: args.participants]
+    path = write_png(args.out, contact_sheet(people, args.gestures, take=args.take))
+    print(f"wrote {path}")
+    return 0
+
+
+def _separability(args: argparse.Namespace) -> int:
+    from sim.motion.separability import SeparabilityConfig, report, run
+
+    config = SeparabilityConfig(pool=args.pool, takes=args.takes, noise_px=args.noise_px, seed=args.seed,
+                                classes=tuple(args.gestures))
+    print(report(run(config, progress=not args.quiet)))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of ``python -m sim.motion``."""
+    parser = argparse.ArgumentParser(prog="python -m sim.motion", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    pools = sorted(POOL_SIZES)
+
+    build = sub.add_parser("build", help="write the recordings of a participant pool")
+    build.add_argument("--pool", choices=pools, required=True, help="participant pool (PROTOCOLS.md): lab, adapt or live")
+    build.add_argument("--out", required=True, help="output folder; files go to OUT/<participant>/<gesture>_t<take>.npz")
+    build.add_argument("--takes", type=_positive_int, default=5, help="takes per participant and gesture (default 5)")
+    build.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated gestures (default: all 10)")
+    build.add_argument("--participants", type=_positive_int, default=None, help="pool size override (default: the pool's own size)")
+    build.add_argument("--fps", type=float, default=30.0, help="frame rate of the recordings (default 30)")
+    build.add_argument("--lead-in", type=float, default=1.0, help="idle seconds before each gesture, jittered per take (default 1.0)")
+    build.add_argument("--tail", type=float, default=1.0, help="idle seconds after each gesture, jittered per take (default 1.0)")
+    build.add_argument("--quiet", action="store_true", help="no progress bar")
+    build.set_defaults(func=_build)
+
+    sheet = sub.add_parser("sheet", help="draw a contact sheet PNG of every gesture for a few participants")
+    sheet.add_argument("--out", required=True, help="PNG file to write")
+    sheet.add_argument("--pool", choices=pools, default="lab", help="pool to draw participants from (default lab)")
+    sheet.add_argument("--participants", type=_positive_int, default=4, help="how many participants, as columns (default 4)")
+    sheet.add_argument("--take", type=int, default=0, help="which take to draw (default 0)")
+    sheet.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated gestures, as rows (default: all 10)")
+    sheet.set_defaults(func=_sheet)
+
+    sep = sub.add_parser("separability", help="leave-participant-out accuracy of nearest-neighbour and linear baselines")
+    sep.add_argument("--pool", choices=pools, default="lab", help="pool to measure (default lab)")
+    sep.add_argument("--takes", type=_positive_int, default=3, help="takes per participant and gesture (default 3)")
+    sep.add_argument("--noise-px", type=float, default=2.0, help="std of Gaussian keypoint noise, pixels (default 2)")
+    sep.add_argument("--seed", type=int, default=0, help="seed of camera placement and noise (default 0)")
+    sep.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated classes (default: all 10)")
+    sep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sep.set_defaults(func=_separability)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
