@@ -51,7 +51,7 @@ def _plain(value):
     return value
 
 
-def _make_backend(mode: str, traces, full, robot: KinematicRobotConfig):
+def _make_backend(mode: str, traces, full, robot: KinematicRobotConfig, recognizer):
     if mode == "fast":
         if traces is None:
             raise ValueError("mode='fast' needs traces=PATH (record them with "
@@ -61,7 +61,7 @@ def _make_backend(mode: str, traces, full, robot: KinematicRobotConfig):
     if mode == "full":
         from scenarios.env.live import FullModeConfig, LiveWorld
 
-        return LiveWorld(full if full is not None else FullModeConfig())
+        return LiveWorld(full if full is not None else FullModeConfig(), recognizer)
     raise ValueError(f"mode must be 'fast' or 'full', got {mode!r}")
 
 
@@ -72,7 +72,7 @@ class _SessionEnv(gym.Env):
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 1,
                  reward: RewardConfig = RewardConfig(), robot: KinematicRobotConfig = KinematicRobotConfig(),
-                 timing: TrialTiming = TrialTiming(), render_mode: str | None = None):
+                 timing: TrialTiming = TrialTiming(), render_mode: str | None = None, recognizer=None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if int(trials_per_episode) < 1:
@@ -80,7 +80,7 @@ class _SessionEnv(gym.Env):
         self.mode = mode
         self.render_mode = render_mode
         self.trials_per_episode = int(trials_per_episode)
-        self.backend = _make_backend(mode, traces, full, robot)
+        self.backend = _make_backend(mode, traces, full, robot, recognizer)
         self.session = Session(self.backend, reward, timing)
         self.classes = tuple(self.backend.classes)
         self._queue: list[int] = []
@@ -123,8 +123,8 @@ class GreeterEnv(_SessionEnv):
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 1,
                  decision_every: int = 8, reward: RewardConfig = RewardConfig(),
                  robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialTiming = TrialTiming(),
-                 render_mode: str | None = None):
-        super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode)
+                 render_mode: str | None = None, recognizer=None):
+        super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode, recognizer)
         if int(decision_every) < 1:
             raise ValueError(f"decision_every must be >= 1 frame, got {decision_every}")
         self.decision_every = int(decision_every)
@@ -231,8 +231,8 @@ class GreeterParamsEnv(_SessionEnv):
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 10,
                  decide_every: int = 1, reward: RewardConfig = RewardConfig(),
                  robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialTiming = TrialTiming(),
-                 render_mode: str | None = None):
-        super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode)
+                 render_mode: str | None = None, recognizer=None):
+        super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode, recognizer)
         if int(decide_every) < 1:
             raise ValueError(f"decide_every must be >= 1 frame, got {decide_every}")
         self.decide_every = int(decide_every)

@@ -11,9 +11,16 @@ PANEL_SIZE = (640, 480)  # (width, height), the head camera's size
 _WHITE, _GREY, _GREEN, _RED, _AMBER = (235, 235, 235), (120, 120, 120), (60, 200, 90), (230, 60, 50), (240, 180, 40)
 
 
-def _text(img: np.ndarray, text: str, xy: tuple[int, int], color=_WHITE, scale: float = 0.5) -> None:
-    cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+def _text(img: np.ndarray, text: str, xy: tuple[int, int], color=_WHITE, scale: float = 0.45) -> None:
     cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+
+
+def _shade(img: np.ndarray, x0: int, y0: int, x1: int, y1: int, alpha: float = 0.6) -> None:
+    """Darken a rectangle so text drawn on the camera image stays readable."""
+    h, w = img.shape[:2]
+    x0, x1, y0, y1 = max(x0, 0), min(x1, w), max(y0, 0), min(y1, h)
+    if x1 > x0 and y1 > y0:
+        img[y0:y1, x0:x1] = (img[y0:y1, x0:x1] * (1.0 - alpha)).astype(np.uint8)
 
 
 def _status_lines(session) -> list[tuple[str, tuple[int, int, int]]]:
@@ -39,10 +46,10 @@ def _status_lines(session) -> list[tuple[str, tuple[int, int, int]]]:
     return lines
 
 
-def _probability_bars(img: np.ndarray, session, classes: tuple[str, ...], top: int) -> None:
+def _probability_bars(img: np.ndarray, session, classes: tuple[str, ...], top: int,
+                      x0: int = 130, width: int = 300, row: int = 22) -> None:
     person = session.target_person()
     pred = person.prediction if person is not None else None
-    x0, width, row = 130, 300, 22
     for k, name in enumerate(classes):
         y = top + k * row
         p = float(pred.fused[k]) if pred is not None else 0.0
@@ -55,8 +62,7 @@ def _probability_bars(img: np.ndarray, session, classes: tuple[str, ...], top: i
     cv2.line(img, (x_thr, top), (x_thr, top + row * len(classes)), _RED, 1)
     if pred is not None:
         t1, t2, t3 = pred.u_terms
-        _text(img, f"u {pred.u:.2f}  (entropy {t1:.2f}, disagreement {t2:.2f}, 1-conf {t3:.2f})",
-              (10, top + row * len(classes) + 18))
+        _text(img, f"u {pred.u:.2f} (H {t1:.2f}, D {t2:.2f}, 1-c {t3:.2f})", (10, top + row * len(classes) + 16))
 
 
 def draw_panel(session, classes: tuple[str, ...]) -> np.ndarray:
@@ -67,7 +73,7 @@ def draw_panel(session, classes: tuple[str, ...]) -> np.ndarray:
         _text(img, "no trial has run yet", (10, 22), _GREY)
         return img
     for i, (line, color) in enumerate(_status_lines(session)):
-        _text(img, line, (10, 22 + 20 * i), color)
+        _text(img, line, (10, 22 + 20 * i), color, 0.5)
     _probability_bars(img, session, classes, top=110)
     # Robot-person gap along the approach line, with the social-distance limit.
     y, x0, x1 = h - 30, 40, w - 40
@@ -93,7 +99,11 @@ def draw_camera_overlay(image: np.ndarray, session, classes: tuple[str, ...]) ->
         cv2.rectangle(img, (x0, y0), (x1, y1), color, 2)
         label = p.prediction.label if p.prediction is not None else "..."
         _text(img, f"#{p.track_id} {label}", (x0, max(y0 - 6, 12)), color)
-    for i, (line, color) in enumerate(_status_lines(session)):
-        _text(img, line, (8, 18 + 18 * i), color, 0.45)
-    _probability_bars(img, session, classes, top=max(img.shape[0] - 24 * len(classes) - 30, 90))
+    lines = _status_lines(session)
+    _shade(img, 0, 0, img.shape[1], 10 + 18 * len(lines))
+    for i, (line, color) in enumerate(lines):
+        _text(img, line, (8, 18 + 18 * i), color)
+    top = max(img.shape[0] - 20 * len(classes) - 26, 90)
+    _shade(img, 0, top - 4, 250, img.shape[0])
+    _probability_bars(img, session, classes, top=top, x0=105, width=100, row=20)
     return img

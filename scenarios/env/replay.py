@@ -115,7 +115,7 @@ class TraceReplay:
             track_id=int(f["track_id"][i]), prediction=prediction,
             confident_label=self.classes[confident] if confident >= 0 else None,
             face_present=bool(self._face[i]), distance=float(f["distance"][i]) - self.robot.travelled,
-            xyxy=f["xyxy"][i].copy(), last_seen=float(f["t"][i]), face_score=float(f["face_score"][i]),
+            xyxy=f["xyxy"][i].copy(), last_seen=float(f["last_seen"][i]), face_score=float(f["face_score"][i]),
         )
         return (person,), person.track_id, [prediction] if fresh else []
 
@@ -135,10 +135,6 @@ class TraceReplay:
     def true_distance(self) -> float:
         """Recorded ground-truth distance less what the robot has travelled."""
         return float(self._frames["true_distance"][self._row]) - self.robot.travelled
-
-    def exhausted(self) -> bool:
-        """The recording is over."""
-        return self._i >= self._n - 1
 
     def contacts(self) -> int:
         """The kinematic model has no contacts (it never comes closer than the stop distance)."""

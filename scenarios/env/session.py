@@ -90,9 +90,6 @@ class Backend(Protocol):
     def true_distance(self) -> float:
         """Ground-truth robot-person distance, metres."""
 
-    def exhausted(self) -> bool:
-        """True once the trial's perception (recording) is over."""
-
     def contacts(self) -> int:
         """Robot-person contacts so far in this trial."""
 

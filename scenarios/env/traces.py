@@ -12,6 +12,7 @@ Per frame (F frames, trials concatenated; times on each trial's own clock, 0 at 
 ``face_present`` bool (perception's face EMA after hysteresis), ``face_score`` float32 (that
 EMA value, so other hysteresis thresholds can be replayed exactly), ``distance`` float32 perceived metres (nan when
 unknown), ``true_distance`` float32 ground-truth metres, ``xyxy`` (F, 4) box pixels,
+``last_seen`` seconds (when the target's track last matched a detection),
 ``track_id`` int32 (-1 when not visible), ``in_stroke`` bool (ground truth: the gesture stroke).
 Per trial (N): ``start`` int64 first frame, ``length`` int64, ``gesture``, ``participant`` str,
 ``take`` int64, ``facing`` float32 radians (0 = facing the robot), ``distance0`` float32,
@@ -131,7 +132,7 @@ FRAME_FIELDS: dict[str, tuple[str, tuple]] = {
     "fused": ("f", ("K",)), "body": ("f", ("K",)), "hand": ("f", ("K",)),
     "u": ("f", ()), "u_terms": ("f", (3,)), "pred_t": ("f", ()), "confident": ("i", ()),
     "face_present": ("b", ()), "face_score": ("f", ()),
-    "distance": ("f", ()), "true_distance": ("f", ()), "xyxy": ("f", (4,)),
+    "distance": ("f", ()), "true_distance": ("f", ()), "xyxy": ("f", (4,)), "last_seen": ("f", ()),
     "track_id": ("i", ()), "in_stroke": ("b", ()),
 }
 TRIAL_FIELDS: dict[str, tuple[str, tuple]] = {
@@ -298,7 +299,7 @@ def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None 
                         confident=int(np.argmax(pred[0])) if pred and pred[0].max() >= 0.7 else -1,
                         face_present=face_ema > 0.6, face_score=face_ema,
                         distance=d0 + float(rng.normal(0, 0.03)), true_distance=d0,
-                        xyxy=(280.0, 100.0, 360.0, 400.0), track_id=1,
+                        xyxy=(280.0, 100.0, 360.0, 400.0), last_seen=t, track_id=1,
                         in_stroke=lead <= t <= lead + stroke_s,
                     )
     return builder.build()

@@ -99,7 +99,8 @@ def _ramp_traces(end_distance: float) -> TraceSet:
         builder.add_frame(t=i / 30, visible=True, has_pred=i >= 15, fused=probs, body=probs, hand=probs,
                           u=0.1, u_terms=(0.1, 0.0, 0.1), pred_t=(15 + 8 * ((i - 15) // 8)) / 30 if i >= 15 else math.nan,
                           confident=ALL_CLASSES.index("come") if i >= 15 else -1, face_present=True,
-                          face_score=0.9, distance=d, true_distance=d, xyxy=(0, 0, 10, 10), track_id=1,
+                          face_score=0.9, distance=d, true_distance=d, xyxy=(0, 0, 10, 10), last_seen=i / 30,
+                          track_id=1,
                           in_stroke=15 <= i <= 45)
     return builder.build()
 
