@@ -31,9 +31,10 @@ from scenarios.env.observation import BEHAVIORS, encode, observation_space
 from scenarios.env.render import draw_camera_overlay, draw_panel
 from scenarios.env.replay import TraceReplay
 from scenarios.env.reward import RewardConfig
-from scenarios.env.session import Session, TrialTiming, run_policy_trials
+from scenarios.env.session import Session, run_policy_trials
 from scenarios.env.traces import TraceSet
 from scenarios.metrics import summarize
+from scenarios.trial import TrialConfig
 from sg.robot import SOCIAL_DISTANCE_M
 from sg.types import Behavior, Command
 
@@ -72,7 +73,7 @@ class _SessionEnv(gym.Env):
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 1,
                  reward: RewardConfig = RewardConfig(), robot: KinematicRobotConfig = KinematicRobotConfig(),
-                 timing: TrialTiming = TrialTiming(), render_mode: str | None = None, recognizer=None):
+                 timing: TrialConfig = TrialConfig(), render_mode: str | None = None, recognizer=None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if int(trials_per_episode) < 1:
@@ -122,7 +123,7 @@ class GreeterEnv(_SessionEnv):
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 1,
                  decision_every: int = 8, reward: RewardConfig = RewardConfig(),
-                 robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialTiming = TrialTiming(),
+                 robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialConfig = TrialConfig(),
                  render_mode: str | None = None, recognizer=None):
         super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode, recognizer)
         if int(decision_every) < 1:
@@ -230,7 +231,7 @@ class GreeterParamsEnv(_SessionEnv):
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 10,
                  decide_every: int = 1, reward: RewardConfig = RewardConfig(),
-                 robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialTiming = TrialTiming(),
+                 robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialConfig = TrialConfig(),
                  render_mode: str | None = None, recognizer=None):
         super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode, recognizer)
         if int(decide_every) < 1:

@@ -22,31 +22,11 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from scenarios.metrics import TrialRecord, WindowScore, expected_behavior, score_trial
+from scenarios.trial import TrialConfig
 from sg.control import GreeterObservation, PersonState
 from sg.robot import SOCIAL_DISTANCE_M
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, Prediction, RobotState
 from scenarios.env.reward import RewardConfig, outcome_reward
-
-
-@dataclass(frozen=True)
-class TrialTiming:
-    """When a trial ends: the timing fields of ``scenarios.trial.TrialConfig``, same defaults.
-
-    Kept here because ``scenarios.trial`` imports the MuJoCo world, which fast mode must not
-    need; ``tests/scenarios/test_env.py`` checks that the defaults agree.
-    """
-
-    decision_timeout_s: float = 3.0   # after the stroke ends, how long to wait for a first action
-    action_timeout_s: float = 12.0    # after the first action, how long it may take to finish
-    settle_s: float = 0.2             # observe a little after the behaviour finished
-    max_duration_s: float = 30.0      # hard limit of one trial, seconds
-
-    def __post_init__(self):
-        for name in ("decision_timeout_s", "action_timeout_s", "max_duration_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"TrialTiming.{name} must be > 0, got {getattr(self, name)}")
-        if not self.settle_s >= 0:
-            raise ValueError(f"TrialTiming.settle_s must be >= 0, got {self.settle_s}")
 
 
 @dataclass(frozen=True)
@@ -126,7 +106,7 @@ class Session:
     """Runs trials on a backend and scores them with a ``RewardConfig``."""
 
     def __init__(self, backend: Backend, reward: RewardConfig = RewardConfig(),
-                 timing: TrialTiming = TrialTiming()):
+                 timing: TrialConfig = TrialConfig()):
         self.backend = backend
         self.reward = reward
         self.timing = timing

@@ -14,7 +14,8 @@ from scenarios.env.greeter_env import action_from_params, params_from_action
 from scenarios.env.kinematic_robot import KinematicRobot
 from scenarios.env.observation import BEHAVIORS
 from scenarios.env.reward import RewardConfig
-from scenarios.env.session import Session, TrialTiming
+from scenarios.env.session import Session
+from scenarios.trial import TrialConfig
 from scenarios.env.replay import TraceReplay
 from scenarios.env.traces import TraceBuilder, TraceError, TraceSet, synthetic_traces
 from sg.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command
@@ -106,7 +107,7 @@ def _ramp_traces(end_distance: float) -> TraceSet:
 
 
 def test_reward_punishes_coming_closer_than_social_distance():
-    session = Session(TraceReplay(_ramp_traces(0.8)), RewardConfig(), TrialTiming())
+    session = Session(TraceReplay(_ramp_traces(0.8)), RewardConfig(), TrialConfig())
     session.begin(0, np.random.default_rng(0))
     total = 0.0
     while not session.trial.ended:
@@ -117,7 +118,7 @@ def test_reward_punishes_coming_closer_than_social_distance():
 
 
 def test_approach_stops_at_the_commanded_distance_and_never_closer():
-    session = Session(TraceReplay(_ramp_traces(2.2)), RewardConfig(), TrialTiming())
+    session = Session(TraceReplay(_ramp_traces(2.2)), RewardConfig(), TrialConfig())
     session.begin(0, np.random.default_rng(0))
     for _ in range(20):
         session.tick()
@@ -235,10 +236,3 @@ def test_bad_trace_files_name_the_file_and_field(tmp_path):
 def test_reward_config_keeps_safety_dominant():
     with pytest.raises(ValueError, match="stop_approach"):
         RewardConfig(stop_approach=0.0)
-
-
-def test_timing_defaults_agree_with_the_trial_runner():
-    trial = pytest.importorskip("scenarios.trial", exc_type=ImportError)
-    ours, theirs = TrialTiming(), trial.TrialConfig()
-    for name in ("decision_timeout_s", "action_timeout_s", "settle_s", "max_duration_s"):
-        assert getattr(ours, name) == getattr(theirs, name), name
