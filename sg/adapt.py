@@ -210,3 +210,192 @@ def gate(base: ClipMetrics, candidate: ClipMetrics, max_original_drop: float = 0
     elif not candidate.new_accuracy - base_new > min_new_gain:
         reasons.append(f"new-class accuracy did not improve ({100 * base_new:.1f} -> {100 * candidate.new_accuracy:.1f})")
     return GateResult(not reasons, tuple(reasons), base, candidate, max_original_drop, min_new_gain)
+
+
+# --- the whole step -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AdaptResult:
+    """Outcome of one adaptation: the gate, and the checkpoint written (None when the gate refused)."""
+
+    gate: GateResult
+    checkpoint: Path | None
+    classes: tuple[str, ...]
+    train_windows: int
+    pseudo_windows: int
+    validation_windows: int
+
+
+def split_by_clip(data: WindowDataset, fraction: float, seed: int) -> tuple[WindowDataset, WindowDataset]:
+    """(train, held-out): whole clips, about ``fraction`` of each class's clips held out (at least one when a class has two)."""
+    rng = np.random.default_rng(seed)
+    held: set[str] = set()
+    for k in sorted(set(data.label.tolist())):
+        clips = sorted(set(data.clip[data.label == k].tolist()))
+        n = int(round(fraction * len(clips)))
+        if len(clips) >= 2:
+            n = min(max(n, 1), len(clips) - 1)
+        else:
+            n = 0
+        held.update(rng.permutation(clips)[:n].tolist())
+    mask = np.isin(data.clip, sorted(held))
+    return data.subset(~mask), data.subset(mask)
+
+
+def _load_windows(path: str | Path, what: str) -> WindowDataset:
+    try:
+        return WindowDataset.load(path)
+    except WindowDatasetError as e:
+        raise AdaptationError(f"--{what}: {e}") from None
+
+
+def adapt(
+    base_checkpoint: str | Path,
+    rehearsal: WindowDataset,
+    pseudo: WindowDataset,
+    out: str | Path,
+    *,
+    validation: WindowDataset | None = None,
+    classes: Sequence[str] | None = None,
+    config: AdaptConfig = AdaptConfig(),
+    val_fraction: float = 0.2,
+    command: str = "",
+    progress: bool = True,
+) -> AdaptResult:
+    """Expand, fine-tune with rehearsal, gate on held-out data; write ``out`` only when the gate passes."""
+    try:
+        base, base_meta = load_model(base_checkpoint)
+    except CheckpointError as e:
+        raise AdaptationError(f"--base: {e}") from None
+    old = tuple(base_meta["classes"])
+    vocab = tuple(classes) if classes is not None else tuple(dict.fromkeys(old + tuple(pseudo.classes)))
+    if vocab == old:
+        raise AdaptationError(f"nothing to add: the vocabulary {list(vocab)} is the base model's")
+    rehearsal = remap_labels(rehearsal, vocab, "rehearsal")
+    pseudo = remap_labels(pseudo, vocab, "pseudo")
+    for name, d in (("rehearsal", rehearsal), ("pseudo", pseudo)):
+        if len(d) == 0:
+            raise AdaptationError(f"{name}: the dataset is empty")
+        if d.window != int(base_meta.get("window", 16)):
+            raise AdaptationError(f"{name}: field body has {d.window}-frame windows, the base model uses {base_meta.get('window', 16)}")
+    if validation is None:
+        rehearsal, val_old = split_by_clip(rehearsal, val_fraction, config.seed)
+        pseudo, val_new = split_by_clip(pseudo, val_fraction, config.seed + 1)
+        validation = WindowDataset.concat([val_old, val_new])
+    else:
+        validation = remap_labels(validation, vocab, "validation")
+    train_set = WindowDataset.concat([rehearsal, pseudo])
+
+    candidate = expand_classifier(base, old, vocab, seed=config.seed)
+    candidate, train_meta = fine_tune(candidate, vocab, train_set, base_meta, config, progress=progress)
+
+    base_m = clip_metrics(window_probabilities(base, old, validation, vocab, config.eval_batch), validation, old)
+    cand_m = clip_metrics(window_probabilities(candidate, vocab, validation, vocab, config.eval_batch), validation, old)
+    result = gate(base_m, cand_m, config.max_original_drop, config.min_new_gain)
+    written = None
+    if result.passed:
+        meta = dict(train_meta)
+        meta.update(
+            classes=list(vocab),
+            adaptation={
+                "gate": result.to_dict(),
+                "base_checkpoint": str(base_checkpoint),
+                "base_weights_sha256": base_meta["weights_sha256"],
+                "base_classes": list(old),
+                "added_classes": [c for c in vocab if c not in old],
+                "config": asdict(config),
+                "rehearsal_sha256": rehearsal.sha256(), "rehearsal_windows": len(rehearsal),
+                "pseudo_sha256": pseudo.sha256(), "pseudo_windows": len(pseudo),
+                "validation_sha256": validation.sha256(), "validation_windows": len(validation),
+                "command": command,
+                "base_command": base_meta.get("command", ""),
+            },
+        )
+        save_checkpoint(out, candidate, meta)
+        written = Path(out)
+    return AdaptResult(result, written, vocab, len(train_set), len(pseudo), len(validation))
+
+
+def format_gate(result: GateResult) -> str:
+    """A small Markdown table of the gate's figures."""
+    b, c = result.base, result.candidate
+    pct = lambda x: "-" if not np.isfinite(x) else f"{100 * x:.1f}"  # noqa: E731
+    rows = [("clip accuracy, all classes", b.accuracy, c.accuracy), ("clip macro F1", b.macro_f1, c.macro_f1),
+            ("original-class clip accuracy", b.original_accuracy, c.original_accuracy),
+            ("new-class clip accuracy", b.new_accuracy, c.new_accuracy)]
+    lines = ["| validation (held out) | base | candidate |", "|---|---|---|"]
+    lines += [f"| {name} | {pct(x)} | {pct(y)} |" for name, x, y in rows]
+    verdict = "PASSED" if result.passed else "REFUSED: " + "; ".join(result.reasons)
+    return "\n".join(lines) + f"\n\ngate ({b.clips} clips): {verdict}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sg.adapt`` command line."""
+    d = AdaptConfig()
+    p = argparse.ArgumentParser(prog="python -m sg.adapt", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--base", required=True, help="checkpoint of the deployed model (e.g. the 7-class one)")
+    p.add_argument("--rehearsal", required=True, help="sg-windows/1 file of the original human-labelled windows")
+    p.add_argument("--pseudo", required=True,
+                   help="sg-windows/1 file of verified pseudo-labelled windows (python -m sg.segments export)")
+    p.add_argument("--out", required=True, help="where to write the adapted checkpoint (only if the gate passes)")
+    p.add_argument("--validation", default=None,
+                   help="held-out sg-windows/1 file for the gate; default: hold out --val-fraction of the clips of "
+                        "both training sets")
+    p.add_argument("--val-fraction", type=float, default=0.2, help="clips held out per class when --validation is absent")
+    p.add_argument("--classes", nargs="+", default=None,
+                   help="the expanded vocabulary in output order (default: the base classes, then the pseudo set's others)")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"fine-tuning learning rate (paper: {d.lr})")
+    p.add_argument("--epochs", type=int, default=d.epochs, help=f"fine-tuning epochs (paper: {d.epochs})")
+    p.add_argument("--freeze-epochs", type=int, default=d.freeze_backbone_epochs,
+                   help=f"epochs with the backbone frozen, heads only (paper: {d.freeze_backbone_epochs})")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"minibatch size (paper: {d.batch_size})")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"seed of initialisation, shuffling and the split (paper: {d.seed})")
+    p.add_argument("--max-original-drop", type=float, default=100 * d.max_original_drop,
+                   help="gate: largest allowed drop of original-class clip accuracy, in points (default 1)")
+    p.add_argument("--min-new-gain", type=float, default=100 * d.min_new_gain,
+                   help="gate: new-class clip accuracy must rise by more than this many points (default 0)")
+    p.add_argument("--report", default=None, help="also write the gate's figures as JSON here, passed or not")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: 0 when the new checkpoint was written, 1 when the gate refused it, 2 on bad input."""
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        config = AdaptConfig(lr=args.lr, epochs=args.epochs, freeze_backbone_epochs=args.freeze_epochs,
+                             batch_size=args.batch_size, seed=args.seed, max_original_drop=args.max_original_drop / 100,
+                             min_new_gain=args.min_new_gain / 100)
+        if not 0 < args.val_fraction < 1:
+            raise AdaptationError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
+        rehearsal = _load_windows(args.rehearsal, "rehearsal")
+        pseudo = _load_windows(args.pseudo, "pseudo")
+        validation = _load_windows(args.validation, "validation") if args.validation else None
+        command = "python -m sg.adapt " + " ".join(sys.argv[1:] if argv is None else argv)
+        result = adapt(args.base, rehearsal, pseudo, args.out, validation=validation, classes=args.classes,
+                       config=config, val_fraction=args.val_fraction, command=command, progress=not args.no_progress)
+    except (AdaptationError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(format_gate(result.gate))
+    if args.report:
+        from sg.segments.store import atomic_write_bytes
+
+        report = {"gate": result.gate.to_dict(), "checkpoint": str(result.checkpoint) if result.checkpoint else None,
+                  "classes": list(result.classes), "train_windows": result.train_windows,
+                  "pseudo_windows": result.pseudo_windows, "validation_windows": result.validation_windows}
+        atomic_write_bytes(Path(args.report), json.dumps(report, indent=1).encode())
+    if result.checkpoint is None:
+        print(f"not written: {args.out} (the deployed model stays as it is)")
+        return 1
+    print(f"wrote {result.checkpoint}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
