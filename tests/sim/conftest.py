@@ -41,3 +41,15 @@ def standing_recording() -> Recording:
 def waving_recording() -> Recording:
     """Two seconds of a right-hand wave."""
     return make_recording(right_wrist=waving())
+
+
+@pytest.fixture
+def recording_factory():
+    """``make_recording`` (standing person with optional wrist targets) for tests that build their own."""
+    return make_recording
+
+
+@pytest.fixture
+def wave_targets():
+    """``waving(n)``: right-wrist targets of a wave."""
+    return waving

@@ -1,0 +1,152 @@
+"""Rendered sensors: occlusion from rays, prop occlusion, detector boxes, noise, ground-truth mode."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from sg import skeleton as sk
+from sg.types import Track
+from sim.scene import PropSpec
+from sim.sensors import SensorError, SegmentationDetector
+from sim.world import PersonSpec, World, WorldConfig
+
+RIGHT_HAND = slice(sk.RIGHT_HAND_OFFSET, sk.RIGHT_HAND_OFFSET + 21)
+
+
+@pytest.fixture(scope="module")
+def world():
+    w = World(WorldConfig(props=(PropSpec("screen", -30.0, 0.0),)), seed=1)
+    yield w
+    w.close()
+
+
+def _hold(recording_factory, n, target):
+    return recording_factory(n=n, right_wrist=np.tile(target, (n, 1)))
+
+
+def _pose(world, person=0):
+    frame = world.camera.read()
+    det = world.detector.detect(frame)
+    assert len(det), "person not detected"
+    return world.pose_estimator.estimate(frame, [Track(7, det.xyxy[0], float(det.score[0]))])[0]
+
+
+def test_hand_behind_the_torso_is_occluded_with_low_confidence(world, recording_factory):
+    rec = _hold(recording_factory, 10, [-0.22, -0.06, -0.35])
+    world.reset([PersonSpec(rec, 2.0, 0.0)])
+    world.move_prop(0, -30.0, 0.0)
+    world.step()
+    ob = world.observation(0)
+    assert ob.in_frame[RIGHT_HAND].all()
+    assert not ob.visible[RIGHT_HAND].any()
+    pose = _pose(world)
+    assert pose.keypoints[RIGHT_HAND, 2].max() <= 0.31
+    assert pose.keypoints[sk.LEFT_SHOULDER, 2] > 0.6  # the rest of the body is still seen
+
+
+def test_hand_in_front_of_the_torso_is_visible(world, recording_factory):
+    rec = _hold(recording_factory, 10, [0.35, -0.08, -0.15])
+    world.reset([PersonSpec(rec, 2.0, 0.0)])
+    world.move_prop(0, -30.0, 0.0)
+    world.step()
+    ob = world.observation(0)
+    assert ob.visible[sk.RIGHT_WRIST]
+    assert ob.visible[RIGHT_HAND].mean() > 0.6
+    pose = _pose(world)
+    assert np.median(pose.keypoints[RIGHT_HAND, 2][ob.visible[RIGHT_HAND]]) > 0.5
+
+
+def test_a_prop_between_camera_and_hand_occludes_it(world, recording_factory):
+    rec = _hold(recording_factory, 10, [0.35, -0.08, -0.15])
+    world.reset([PersonSpec(rec, 2.5, 0.0)])
+    world.move_prop(0, -30.0, 0.0)
+    world.step()
+    hand = world.keypoints_3d(0)[RIGHT_HAND].mean(0)
+    assert world.observation(0).visible[RIGHT_HAND].mean() > 0.6
+    cam, _ = world.camera.pose()
+    x, y = cam[:2] + 0.5 * (hand[:2] - cam[:2])
+    world.move_prop(0, float(x), float(y), yaw=0.0)  # a 1 m wide, 1.6 m high screen halfway
+    ob = world.observation(0)
+    assert not ob.visible[RIGHT_HAND].any()
+    assert ob.in_frame[RIGHT_HAND].all()
+
+
+def test_detector_boxes_contain_the_visible_pixels(world, recording_factory, wave_targets):
+    rec = recording_factory(n=30, right_wrist=wave_targets(30))
+    world.reset([PersonSpec(rec, 2.5, -0.25), PersonSpec(rec, 3.2, 0.3)])
+    world.move_prop(0, -30.0, 0.0)
+    r = mujoco.Renderer(world.model, height=480, width=640)
+    r.enable_segmentation_rendering()
+    for _ in range(3):
+        for _ in range(5):
+            world.step()
+        frame = world.camera.read()
+        world.detector.detect(frame)
+        r.update_scene(world.data, camera=world.camera.cam_id)
+        seg = r.render()[..., 0]
+        owner = world.geom_owner[np.clip(seg, 0, None)]
+        owner[seg < 0] = -1
+        for i in (0, 1):
+            rows, cols = np.nonzero(owner == i)
+            x1, y1, x2, y2 = world.detector.last_boxes[i]
+            inside = (cols + 0.5 >= x1) & (cols + 0.5 <= x2) & (rows + 0.5 >= y1) & (rows + 0.5 <= y2)
+            assert inside.mean() > 0.995, (i, inside.mean())
+            assert (x2 - x1) * (y2 - y1) < 2.0 * (np.ptp(cols) + 1) * (np.ptp(rows) + 1)  # and are not loose
+    r.close()
+
+
+def test_a_person_hidden_behind_a_screen_is_missed(world, standing_recording):
+    world.reset([PersonSpec(standing_recording, 3.0, 0.0)])
+    world.move_prop(0, 1.2, 0.0, yaw=0.0)
+    world.step()
+    assert len(world.detector.detect(world.camera.read())) == 0
+
+
+def test_keypoint_noise_is_a_few_pixels_on_the_body_and_larger_on_the_hands(world, recording_factory):
+    rec = _hold(recording_factory, 40, [0.35, -0.08, -0.15])
+    world.reset([PersonSpec(rec, 2.0, 0.0)], seed=2)
+    world.move_prop(0, -30.0, 0.0)
+    body_err, hand_err = [], []
+    for _ in range(30):
+        world.step()
+        ob = world.observation(0)
+        pose = world.pose_estimator.pose_of(0)
+        err = np.linalg.norm(pose.keypoints[:, :2] - ob.uv, axis=1)
+        body_err.append(err[:11][ob.visible[:11]])
+        hand_err.append(err[RIGHT_HAND][ob.visible[RIGHT_HAND]])
+    body, hand = np.median(np.concatenate(body_err)), np.median(np.concatenate(hand_err))
+    assert 1.5 < body < 10.0
+    assert hand > 1.8 * body
+
+
+def test_ground_truth_mode_is_exact_with_full_confidence(recording_factory, wave_targets):
+    rec = recording_factory(n=10, right_wrist=wave_targets(10))
+    with World(WorldConfig(sensing="ground-truth"), seed=0) as w:
+        w.reset([PersonSpec(rec, 2.0, 0.0)])
+        w.step()
+        ob = w.observation(0)
+        pose = _pose(w)
+        np.testing.assert_allclose(pose.keypoints[:, :2], ob.uv, atol=1e-3)
+        assert np.all(pose.keypoints[ob.in_frame, 2] == 1.0)
+        assert pose.distance == pytest.approx(2.0, abs=0.1)
+
+
+def test_face_angles_follow_the_head(world, standing_recording):
+    world.move_prop(0, -30.0, 0.0)
+    world.reset([PersonSpec(standing_recording, 2.0, 0.0, facing=0.0)])
+    world.step()
+    frontal = world.pose_estimator.pose_of(0).face
+    assert abs(frontal[0]) < 0.2 and frontal[2] > 0.5
+    world.reset([PersonSpec(standing_recording, 2.0, 0.0, facing=0.7)])  # turned to the person's left
+    world.step()
+    assert world.observation(0).face[0] > 0.3
+    world.reset([PersonSpec(standing_recording, 2.0, 0.0, facing=np.pi)])  # back to the robot
+    world.step()
+    assert world.pose_estimator.pose_of(0).face[2] < 0.2
+
+
+def test_unknown_sensing_mode_is_rejected(world):
+    with pytest.raises(SensorError, match="mode"):
+        SegmentationDetector(world, mode="magic")
