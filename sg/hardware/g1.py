@@ -611,6 +611,20 @@ class G1Robot:
             return RobotState(t=float(now), busy=busy, moving=moving, behavior=self._behavior,
                               base_xy=(float(x), float(y)), base_yaw=float(yaw), base_speed=float(speed))
 
+    def reset(self, now: float = 0.0) -> None:
+        """Stop, release the arms and forget people, plans and odometry (between trials)."""
+        with self._lock:
+            self._stop_base(now)
+            self._cancel_arm(now)
+            self._plan = None
+            self._people.clear()
+            self._last_fresh = float("-inf")
+            self._behavior = Behavior.NONE
+            self._last_tick = None
+            self._pose = [0.0, 0.0, 0.0]
+            self._busy_until = float("-inf")
+            self.events.clear()
+
     def start(self) -> None:
         """Run ``tick`` on the injected clock at ``control_hz`` in a background thread (hardware)."""
         if self._thread is not None:

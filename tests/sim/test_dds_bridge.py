@@ -1,0 +1,149 @@
+"""DDS bridge on loopback: the real robot backend (G1Robot over unitree_sdk2) drives the simulated G1.
+
+Needs cyclonedds and unitree_sdk2py; the PyPI wheel unitree-sdk2 1.0.1 imports a ``b2`` package
+it does not ship, so the tests stub that one module (test-only workaround, ecosystem.md 7.2).
+"""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds")
+if "unitree_sdk2py.b2" not in sys.modules:
+    sys.modules["unitree_sdk2py.b2"] = types.ModuleType("unitree_sdk2py.b2")
+pytest.importorskip("unitree_sdk2py.core.channel")
+
+from sg.hardware.g1 import TASK_WAVE  # noqa: E402
+from sg.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402
+from sim.dds_bridge import DdsBridgeConfig, SimLocomotion, attach_dds_robot  # noqa: E402
+from sim.world import World, WorldConfig  # noqa: E402
+
+
+def test_locomotion_follows_a_velocity_lease_with_acceleration_limits():
+    loco = SimLocomotion(DdsBridgeConfig(max_accel=1.0))
+    loco.set_velocity(0.3, 0.0, 0.0, 0.5)
+    dt, t = 1 / 30, 0.0
+    speeds = []
+    for _ in range(30):
+        t += dt
+        loco.update(t, dt)
+        speeds.append(loco.speed)
+    assert max(speeds) == pytest.approx(0.3)
+    assert speeds[0] == pytest.approx(1.0 * dt)           # ramps up at max_accel
+    assert speeds[-1] == 0.0                              # the 0.5 s lease ran out: it stopped by itself
+    assert 0.05 < loco.xy[0] < 0.3 * 1.0
+
+
+def test_locomotion_blends_arm_sdk_targets_and_plays_tasks():
+    loco = SimLocomotion()
+    q = loco.update(0.0, 1 / 30)
+    target = np.full(17, 0.4)
+    loco.arm_sdk(target, 1.0)
+    q1 = loco.update(1 / 30, 1 / 30)
+    np.testing.assert_allclose(q1[12:29], target)
+    np.testing.assert_allclose(q1[:12], q[:12])           # legs untouched
+    assert loco.set_task(TASK_WAVE) == 0
+    assert loco.set_task(42) != 0                         # unknown task: "not implemented"
+    q2 = loco.update(1.0, 1 / 30)                          # arm_sdk went quiet, the wave plays
+    assert not np.allclose(q2[12:29], target)
+
+
+def _stop_recognizer(stop_from: float):
+    """Recognizer stand-in: confident "come" before ``stop_from`` (world time), confident "stop" after."""
+
+    from sg.skeleton import HRI_LAYOUT
+
+    class Scripted:
+        classes, layout, window, stride, version = ALL_CLASSES, HRI_LAYOUT, 16, 8, "scripted"
+
+        def predict(self, windows):
+            out = []
+            for w in windows:
+                label = "stop" if w.t_end >= stop_from else "come"
+                p = np.full(len(ALL_CLASSES), 0.02 / 9, np.float32)
+                p[ALL_CLASSES.index(label)] = 0.98
+                out.append(Prediction(w.track_id, ALL_CLASSES, p, p.copy(), p.copy(), 0.1, (0.1, 0.0, 0.1), float(w.t_end)))
+            return out
+
+    return Scripted()
+
+
+@pytest.fixture(scope="module")
+def dds_world():
+    world = World(WorldConfig(sensing="ground-truth", width=320, height=240, robot_dynamics=False), seed=0)
+    yield world
+    world.close()
+
+
+class Trace:
+    """Trial observer: (t, ground-truth base speed, base x, person distance) per frame, and the commands."""
+
+    def __init__(self, robot):
+        self.robot, self.rows, self.commands = robot, [], []
+
+    def begin_trial(self, spec, world):
+        pass
+
+    def on_frame(self, world, frame, output, command):
+        if command is not None:
+            self.commands.append(command)
+        self.rows.append((world.t, self.robot.loco.speed, self.robot.loco.xy[0], world.person_distance(0)))
+
+    def end_trial(self, record):
+        self.record = record
+
+
+def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
+    """The harness's trial loop, with world.robot = the real backend over DDS: beckon, then stop mid-approach."""
+    from policies.conservative import ConservativePolicy
+    from scenarios.trial import TrialConfig, TrialSpec, run_trial
+    from sg.perception.stack import PerceptionStack
+    from sg.perception.tracking import BotSortTracker
+    from sim.motion.gestures import perform
+    from sim.motion.participants import make_pool
+
+    world = dds_world
+    rec = perform(make_pool("live", 1)[0], "stop", 0, lead_in_s=2.0)
+    stop_from = float(rec.phases[0, 0])
+    stack = PerceptionStack(world.detector, BotSortTracker(), world.pose_estimator, _stop_recognizer(stop_from))
+    robot, stack = attach_dds_robot(world, stack)
+    trace = Trace(robot)
+    try:
+        spec = TrialSpec(index=0, participant=rec.participant, gesture="stop", take=0, recording=rec, seed=1, distance_m=2.5)
+        record = run_trial(world, stack, ConservativePolicy(), spec, TrialConfig(settle_s=1.0), observers=[trace],
+                           sensing="ground-truth")
+        behaviors = [c.behavior for c in trace.commands]
+        assert behaviors[0] == Behavior.APPROACH and Behavior.HALT in behaviors
+        t_halt = trace.commands[behaviors.index(Behavior.HALT)].t
+        assert stop_from <= t_halt <= stop_from + 0.6       # the first "stop" window after the stroke starts
+        rows = np.array(trace.rows)
+        assert rows[rows[:, 0] < t_halt][:, 1].max() > 0.1, "the approach never moved the simulated base over DDS"
+        after = rows[rows[:, 0] >= t_halt + 0.34]           # 0.3 m/s -> 0 at 1 m/s^2; a lapsed Move lease alone would take 0.8 s
+        assert after.size and np.all(after[:, 1] == 0.0)
+        assert np.ptp(after[:, 2]) == 0.0                   # and it stays put
+        assert rows[:, 3].min() >= 1.0 and record.min_distance_m >= 1.0 and not record.closer_than_social
+        kinds = [k for _, k, _ in robot.loco.requests]
+        assert "set_velocity" in kinds                       # everything arrived through the sport RPC service
+        s = robot.state()
+        assert not s.moving and s.behavior == Behavior.HALT
+        assert s.base_xy[0] == pytest.approx(robot.loco.xy[0], abs=0.02)  # odometry came back on rt/sportmodestate
+    finally:
+        robot.close()
+
+
+def test_wave_back_over_dds_reaches_the_arm_task(dds_world):
+    world = dds_world
+    robot, _ = attach_dds_robot(world, stack=None)
+    try:
+        world.reset([])
+        robot.execute(Command(Behavior.WAVE_BACK, float(world.t)))
+        for _ in range(5):
+            world.step()
+        assert ("set_task", (TASK_WAVE,)) in [(k, a) for _, k, a in robot.loco.requests]
+        assert robot.state().busy
+    finally:
+        robot.close()
