@@ -86,7 +86,11 @@ class SegmentMiner:
     def add_frame(self, frame: Frame) -> None:
         """Buffer one camera frame, stream it into open segments, close segments that can no longer grow."""
         if self._frames and frame.t <= self._frames[-1].t:
-            return  # a repeated or out-of-order frame adds nothing to a clip
+            if frame.t == self._frames[-1].t:
+                return  # a repeated frame adds nothing to a clip
+            # The clock went backwards (a new session, a reset sim): what is open belongs to the old clock.
+            self.flush()
+            self._frames.clear()
         self._frames.append(frame)
         while self._frames and self._frames[0].t < frame.t - self._buffer_s:
             self._frames.popleft()

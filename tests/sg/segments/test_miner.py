@@ -134,3 +134,13 @@ def test_mismatched_window_and_prediction_are_refused(tmp_path):
     miner = SegmentMiner(SegmentStore(tmp_path / "st"))
     with pytest.raises(ValueError, match="track"):
         miner.observe(window(1, 20), prediction(2, 20, 0.9))
+
+
+def test_a_clock_reset_closes_open_segments_instead_of_dropping_frames(tmp_path):
+    store = SegmentStore(tmp_path / "st")
+    miner = SegmentMiner(store, clip_fps=FPS, session="s")
+    run(miner, 40, {1: [(31, 31)]})
+    assert miner.records == []  # still open
+    run(miner, 40, {1: [(31, 31)]})  # the sim was reset: time starts again at 0
+    miner.flush()
+    assert len(miner.records) == 2 and all(r.ok for r in store.records())
