@@ -24,9 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sg.skeleton import LAYOUTS, split_wholebody
-from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
-from sg.windows import WindowDataset, slice_windows
+# One llvmpipe thread per worker process: the workers already use every core.
+os.environ.setdefault("LP_NUM_THREADS", "1")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from sg.skeleton import LAYOUTS, split_wholebody  # noqa: E402
+from sg.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
+from sg.windows import WindowDataset, slice_windows  # noqa: E402
 
 # Prop slots every dataset world has; parked out of sight unless a take draws an occluder.
 _DATASET_PROPS = ("table", "pillar", "screen")
@@ -70,12 +74,13 @@ def _world(variant: str, cfg: DatasetConfig):
     from sim.scene import PropSpec
     from sim.world import World, WorldConfig
 
-    if variant not in _WORLDS:
+    key = (variant, cfg.sensing, cfg.seg_downscale, cfg.light_jitter)
+    if key not in _WORLDS:
         props = tuple(PropSpec(kind, *_PARKED) for kind in _DATASET_PROPS)
-        _WORLDS[variant] = World(WorldConfig(variant=variant, props=props, sensing=cfg.sensing, robot_dynamics=False,
+        _WORLDS[key] = World(WorldConfig(variant=variant, props=props, sensing=cfg.sensing, robot_dynamics=False,
                                              max_people=1, seg_downscale=cfg.seg_downscale,
                                              light_jitter=cfg.light_jitter))
-    return _WORLDS[variant]
+    return _WORLDS[key]
 
 
 def _recording(task: Task):
