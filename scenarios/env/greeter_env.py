@@ -241,6 +241,14 @@ class GreeterParamsEnv(_SessionEnv):
         # A bandit: the session's trials are hidden from the agent, so there is no context.
         self.observation_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
 
+    def action_from_params(self, params, face: tuple[float, float] = (0.6, 0.4)) -> np.ndarray:
+        """The action that runs ``params`` (ConservativeParams) with this face hysteresis."""
+        return action_from_params(params, face, self.classes)
+
+    def params_from_action(self, action):
+        """(ConservativeParams, (face_on, face_off)) that ``action`` runs."""
+        return params_from_action(action, self.classes)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw the session's trials; ``options={"trials": [...] | "all"}`` picks them."""
         super().reset(seed=seed)

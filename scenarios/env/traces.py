@@ -30,7 +30,9 @@ import math
 import os
 import sys
 import tempfile
-from dataclasses import dataclass, field
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -303,3 +305,147 @@ def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None 
                         in_stroke=lead <= t <= lead + stroke_s,
                     )
     return builder.build()
+
+
+# --- recording from full mode ------------------------------------------------------------------
+
+def _frame_values(session, classes: tuple[str, ...]) -> dict:
+    """One frame of the running trial, as FRAME_FIELDS values (the target person only)."""
+    k = len(classes)
+    p = session.target_person()
+    info = session.trial.info
+    t = session.t
+    values = dict(t=t, true_distance=session.backend.true_distance(),
+                  in_stroke=info.stroke[0] <= t <= info.stroke[1])
+    if p is None:
+        return values | dict(visible=False, has_pred=False, fused=np.zeros(k), body=np.zeros(k), hand=np.zeros(k),
+                             u=0.0, u_terms=(0.0, 0.0, 0.0), pred_t=math.nan, confident=-1, face_present=False,
+                             face_score=0.0, distance=math.nan, xyxy=np.zeros(4), last_seen=math.nan, track_id=-1)
+    pred = p.prediction
+    return values | dict(
+        visible=True, has_pred=pred is not None,
+        fused=pred.fused if pred else np.zeros(k), body=pred.body if pred else np.zeros(k),
+        hand=pred.hand if pred else np.zeros(k), u=pred.u if pred else 0.0,
+        u_terms=pred.u_terms if pred else (0.0, 0.0, 0.0), pred_t=pred.t if pred else math.nan,
+        confident=classes.index(p.confident_label) if p.confident_label in classes else -1,
+        face_present=p.face_present, face_score=p.face_score, distance=p.distance, xyxy=p.xyxy,
+        last_seen=p.last_seen, track_id=p.track_id)
+
+
+def record_trial(session, index: int) -> tuple[dict, list[dict]]:
+    """Run trial ``index`` with a robot that never acts; (trial fields, frame values)."""
+    info = session.begin(index, np.random.default_rng(index))
+    classes = tuple(session.backend.classes)
+    frames = [_frame_values(session, classes)]
+    while not session.trial.ended:
+        session.tick()
+        frames.append(_frame_values(session, classes))
+    trial = dict(gesture=info.gesture, participant=info.participant, take=info.take, facing=info.facing,
+                 distance0=info.distance0, stroke=info.stroke, duration=info.duration)
+    return trial, frames
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(config_dict: dict, threads: int) -> None:
+    import torch
+
+    from scenarios.env.live import FullModeConfig, LiveWorld
+    from scenarios.env.session import Session
+
+    torch.set_num_threads(threads)
+    config_dict = dict(config_dict, gestures=tuple(config_dict["gestures"]))
+    _WORKER["session"] = Session(LiveWorld(FullModeConfig(**config_dict)))
+
+
+def _worker_trial(index: int) -> tuple[int, dict, list[dict]]:
+    trial, frames = record_trial(_WORKER["session"], index)
+    return index, trial, frames
+
+
+def record_traces(config, workers: int = 1, progress: bool = True, recognizer=None) -> TraceSet:
+    """Record every trial of ``config`` (a ``FullModeConfig``) in full mode; trial order is fixed."""
+    from tqdm import tqdm
+
+    from scenarios.env.live import LiveWorld
+    from scenarios.env.session import Session
+
+    started = time.time()
+    session = Session(LiveWorld(config, recognizer))
+    backend = session.backend
+    meta = {"generator": "scenarios.env.traces", "config": asdict(config) | {"gestures": list(config.gestures)},
+            "model_version": str(getattr(backend.recognizer, "version", "")), "window": backend.window,
+            "sensing": config.sensing}
+    builder = TraceBuilder(backend.classes, backend.fps, config.pool, backend.image_size, meta)
+    results: dict[int, tuple[dict, list[dict]]] = {}
+    bar = tqdm(total=backend.num_trials, desc=f"recording {config.pool} traces", unit="trial", disable=not progress)
+    if workers <= 1 or recognizer is not None:
+        for i in range(backend.num_trials):
+            results[i] = record_trial(session, i)
+            bar.update()
+    else:
+        backend.close()
+        cfg = asdict(config) | {"gestures": list(config.gestures)}
+        with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(cfg, 1)) as pool:
+            for i, trial, frames in pool.map(_worker_trial, range(backend.num_trials)):
+                results[i] = (trial, frames)
+                bar.update()
+    bar.close()
+    backend.close()
+    for i in range(len(results)):
+        trial, frames = results[i]
+        builder.begin_trial(**trial)
+        for values in frames:
+            builder.add_frame(**values)
+    builder.meta["wall_s"] = round(time.time() - started, 1)
+    return builder.build()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI of ``python -m scenarios.env.traces``."""
+    from sg.types import ALL_CLASSES
+
+    p = argparse.ArgumentParser(
+        prog="python -m scenarios.env.traces",
+        description="Record perception traces for the fast mode of SocioGesture/Greeter-v0: every trial of a "
+                    "participant pool (participants x gestures x takes, placed as scenarios.greeter places them) "
+                    "runs in the MuJoCo world through the perception stack with a robot that never acts, and "
+                    "what the controller saw each frame is written to one sg-traces/1 .npz file.")
+    p.add_argument("--pool", choices=("lab", "adapt", "live"), default="lab",
+                   help="participant pool (tune on lab and adapt; keep live for judging the tuned policy)")
+    p.add_argument("--out", required=True, help="output .npz file, e.g. data/traces/lab.npz (written atomically)")
+    p.add_argument("--participants", type=int, default=None, help="use the first N participants (default: all)")
+    p.add_argument("--gestures", nargs="+", default=list(ALL_CLASSES), metavar="G",
+                   help=f"gestures to record (default: all 10: {' '.join(ALL_CLASSES)})")
+    p.add_argument("--takes", type=int, default=1, help="takes per gesture per participant (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="trial seed (placement, sensor noise), as scenarios.greeter --seed")
+    p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
+                   help="rendered camera perception, or exact keypoints (separates recognizer from perception errors)")
+    p.add_argument("--checkpoint", default="assets/models/default.safetensors", help="recognizer checkpoint")
+    p.add_argument("--workers", type=int, default=1, help="processes recording trials in parallel (same output for any N)")
+    return p
+
+
+def main(argv=None) -> int:
+    """Record one pool's traces."""
+    from scenarios.env.live import FullModeConfig
+
+    args = build_parser().parse_args(argv)
+    try:
+        config = FullModeConfig(pool=args.pool, participants=args.participants, gestures=tuple(args.gestures),
+                                takes=args.takes, seed=args.seed, sensing=args.sensing, checkpoint=args.checkpoint)
+        if args.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {args.workers}")
+        traces = record_traces(config, workers=args.workers)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    path = traces.save(args.out)
+    print(f"wrote {path}: {traces.num_trials} trials, {traces.num_frames} frames, "
+          f"{traces.meta['wall_s']} s, model {traces.meta['model_version']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
