@@ -2,58 +2,13 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 pytest.importorskip("onnxruntime")
-torch = pytest.importorskip("torch")
 
 from sg.hardware.onnx_detector import ModelFileError, OnnxDetector, OnnxDetectorConfig, letterbox  # noqa: E402
 from sg.types import Frame  # noqa: E402
-
-ANCHORS = 8400
-
-
-class FakeYolo(torch.nn.Module):
-    """Fixed boxes; anchor scores read from input pixels, so normalisation and colour order are observable.
-
-    anchor 0: person box (cx 320, cy 320, w 100, h 200), score = R channel at input (320, 320)
-    anchor 1: overlapping person box, score = 0.5 * R at (320, 320)  -> must be removed by NMS
-    anchor 2: person box in the corner, score = input G at (5, 5), which lies in the letterbox pad
-    anchor 3: a class-1 (bicycle) box with score 1                   -> not a person
-    """
-
-    def __init__(self):
-        super().__init__()
-        base = torch.zeros(1, 84, ANCHORS)
-        base[0, :4, 0] = torch.tensor([320.0, 320.0, 100.0, 200.0])
-        base[0, :4, 1] = torch.tensor([325.0, 320.0, 100.0, 200.0])
-        base[0, :4, 2] = torch.tensor([40.0, 100.0, 40.0, 40.0])
-        base[0, :4, 3] = torch.tensor([500.0, 300.0, 50.0, 50.0])
-        base[0, 5, 3] = 1.0
-        self.register_buffer("base", base)
-        masks = torch.zeros(3, 1, 84, ANCHORS)
-        masks[0, 0, 4, 0] = 1.0
-        masks[1, 0, 4, 1] = 0.5
-        masks[2, 0, 4, 2] = 1.0
-        self.register_buffer("masks", masks)
-
-    def forward(self, images):
-        red = images[:, 0, 320, 320].reshape(-1, 1, 1)
-        pad = images[:, 1, 5, 5].reshape(-1, 1, 1)
-        return self.base + self.masks[0] * red + self.masks[1] * red + self.masks[2] * pad
-
-
-@pytest.fixture(scope="module")
-def yolo_path(tmp_path_factory):
-    path = tmp_path_factory.mktemp("yolo") / "yolo11n.onnx"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(FakeYolo(), torch.zeros(1, 3, 640, 640), str(path), dynamo=False, input_names=["images"], output_names=["output0"])
-    return path
-
 
 def test_letterbox_centres_the_image_and_scales_to_unit_range():
     rgb = np.zeros((480, 640, 3), np.uint8)

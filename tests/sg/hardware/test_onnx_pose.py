@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
 pytest.importorskip("onnxruntime")
-torch = pytest.importorskip("torch")
 
 from sg.hardware.face import face_pose_from_keypoints  # noqa: E402
 from sg.hardware.onnx_detector import ModelFileError  # noqa: E402
@@ -16,38 +13,7 @@ from sg.hardware.onnx_pose import OnnxPoseConfig, OnnxPoseEstimator, box_to_cent
 from sg.skeleton import FACE_LEFT_EYE_OUTER, FACE_MOUTH_LEFT, FACE_MOUTH_RIGHT, FACE_NOSE_TIP, FACE_RIGHT_EYE_OUTER  # noqa: E402
 from sg.types import Frame, Track  # noqa: E402
 
-IN_W, IN_H, K = 192, 256, 133
-RNG = np.random.default_rng(3)
-BINS_X = RNG.integers(0, IN_W * 2, K)
-BINS_Y = RNG.integers(0, IN_H * 2, K)
-BINS_X[:3], BINS_Y[:3] = (0, IN_W, 2 * IN_W - 2), (0, IN_H, 2 * IN_H - 2)  # corner, centre, far corner
-
-
-class FakeRtmw(torch.nn.Module):
-    """SimCC outputs one-hot at fixed bins; the peak height is 0.5 + 0.1 * (normalised R at the crop centre)."""
-
-    def __init__(self):
-        super().__init__()
-        sx = torch.zeros(1, K, IN_W * 2)
-        sy = torch.zeros(1, K, IN_H * 2)
-        sx[0, torch.arange(K), torch.as_tensor(BINS_X)] = 1.0
-        sy[0, torch.arange(K), torch.as_tensor(BINS_Y)] = 1.0
-        self.register_buffer("sx", sx)
-        self.register_buffer("sy", sy)
-
-    def forward(self, x):
-        v = (0.5 + 0.1 * x[:, 0, IN_H // 2, IN_W // 2]).reshape(-1, 1, 1)
-        return self.sx * v, self.sy * v
-
-
-@pytest.fixture(scope="module")
-def rtmw_path(tmp_path_factory):
-    path = tmp_path_factory.mktemp("rtmw") / "rtmw.onnx"
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(FakeRtmw(), torch.zeros(2, 3, IN_H, IN_W), str(path), dynamo=False, input_names=["input"],
-                          output_names=["simcc_x", "simcc_y"], dynamic_axes={"input": {0: "n"}, "simcc_x": {0: "n"}, "simcc_y": {0: "n"}})
-    return path
+IN_W, IN_H = 192, 256  # the fake RTMW's input size (conftest)
 
 
 def red_frame(depth: np.ndarray | None = None) -> Frame:
@@ -74,7 +40,8 @@ def test_simcc_decoding_takes_argmax_over_split_ratio():
     np.testing.assert_allclose(conf[0], [0.7, 0.0])  # mean of the maxima, clipped to [0, 1]
 
 
-def test_pose_keypoints_land_at_known_image_positions(rtmw_path):
+def test_pose_keypoints_land_at_known_image_positions(rtmw_path, rtmw_bins):
+    BINS_X, BINS_Y = rtmw_bins
     est = OnnxPoseEstimator(OnnxPoseConfig(model_path=str(rtmw_path)))
     assert est.input_size == (IN_W, IN_H)
     tracks = [Track(3, np.array([100, 50, 200, 350], np.float32), 0.9), Track(8, np.array([400, 100, 500, 400], np.float32), 0.8)]

@@ -1,0 +1,441 @@
+"""``python -m sg.deploy``: SocioGesture on the robot (real camera, ONNX models, policy, G1, segment miner).
+
+The same perception stack, recognizer, policy and segment miner as the harness; only the
+edges differ: frames from OpenCV/RealSense, YOLO11n + RTMW on ONNX Runtime, and the G1 over
+unitree_sdk2 (or ``--dry-run``, which logs every robot command and sends none). The policy is
+named by dotted path (``--policy policies.conservative:ConservativePolicy``) and resolved at run
+time, so ``sg`` never imports ``policies``.
+
+A run writes ``<out>/deploy-<UTC time>/``: ``config.json`` (resolved settings), ``commands.csv``
+(one row per executed command), ``frames.csv`` (per-frame module latencies), ``summary.json``,
+``report.md`` and, with ``--mine``, ``segments/`` (uncertain segments for offline labelling).
+A video file as ``--camera`` replays a recorded session deterministically on its own clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib
+import io
+import json
+import logging
+import math
+import os
+import platform
+import signal
+import sys
+import tempfile
+import time
+import typing
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from sg.types import Behavior, Command
+
+log = logging.getLogger("sg.deploy")
+
+DEFAULT_POLICY = "policies.conservative:ConservativePolicy"
+DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
+FRAME_COLUMNS = ("index", "t", "tracks", "predictions", "detection", "tracking", "pose", "recognition", "selection",
+                 "controller", "total")
+COMMAND_COLUMNS = ("t", "behavior", "track_id", "target_distance", "stop_at", "reason")
+
+
+class DeployError(ValueError):
+    """A bad option or input file of the deployment, with a message naming it."""
+
+
+@dataclass(frozen=True)
+class DeployConfig:
+    """Everything that defines a deployment run (the CLI flags, resolved)."""
+
+    camera: str = "realsense"            # "realsense", a USB index, an RTSP/HTTP URL or a video file
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    det_model: str = "models/yolo11n.onnx"
+    pose_model: str = "models/rtmw-l-256x192.onnx"
+    checkpoint: str = DEFAULT_CHECKPOINT
+    policy: str = DEFAULT_POLICY
+    policy_params: str | None = None      # JSON file for the policy's ``params`` argument
+    dry_run: bool = False
+    domain: int = 0                       # DDS domain: 0 the robot, 1 the simulator bridge
+    interface: str | None = None          # NIC wired to the robot, e.g. enp3s0; "lo" for the simulator
+    duration_s: float = 0.0               # 0: until Ctrl-C (or the end of a video file)
+    max_frames: int = 0                   # 0: no limit
+    mine: bool = False
+    out: str = "runs"
+    threads: int = 0                      # torch / onnxruntime intra-op threads, 0 = library default
+    providers: tuple[str, ...] = ("CUDAExecutionProvider", "CPUExecutionProvider")
+
+    def __post_init__(self) -> None:
+        if ":" not in self.policy:
+            raise DeployError(f"--policy {self.policy!r}: expected 'module.path:ClassName', e.g. {DEFAULT_POLICY}")
+        for name in ("width", "height", "fps"):
+            if getattr(self, name) <= 0:
+                raise DeployError(f"--{name} must be positive, got {getattr(self, name)}")
+        if self.duration_s < 0 or self.max_frames < 0 or self.threads < 0:
+            raise DeployError("--duration, --max-frames and --threads must be >= 0")
+
+    @property
+    def replay(self) -> bool:
+        """True when the camera is a video file: the run follows the file's clock, not the wall clock."""
+        return self.camera != "realsense" and not self.camera.isdigit() and "://" not in self.camera
+
+
+# --- the pieces -----------------------------------------------------------------------------
+
+
+def resolve_policy(path: str, params_file: str | None = None):
+    """Build the policy named ``module.path:ClassName``; ``params_file`` is loaded by the type of its ``params``."""
+    module_name, _, attr = path.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise DeployError(f"--policy {path!r}: cannot import module {module_name!r} ({exc})") from exc
+    cls = getattr(module, attr, None)
+    if cls is None:
+        raise DeployError(f"--policy {path!r}: module {module_name!r} has no attribute {attr!r}")
+    if params_file is None:
+        policy = cls()
+    else:
+        hints = typing.get_type_hints(cls.__init__)
+        params_type = hints.get("params")
+        if params_type is None or not hasattr(params_type, "load"):
+            raise DeployError(f"--policy-params: {path} takes no 'params' argument with a load(path) method")
+        if not Path(params_file).is_file():
+            raise DeployError(f"--policy-params {params_file}: file not found")
+        policy = cls(params_type.load(params_file))
+    for method in ("decide", "reset"):
+        if not callable(getattr(policy, method, None)):
+            raise DeployError(f"--policy {path!r}: {attr} has no {method}() method, so it is not an sg.control.Policy")
+    return policy
+
+
+def make_camera(config: DeployConfig):
+    """The Camera the config names."""
+    from sg.hardware.cameras import OpenCVCamera, OpenCVCameraConfig, RealSenseCamera, RealSenseCameraConfig
+
+    if config.camera == "realsense":
+        return RealSenseCamera(RealSenseCameraConfig(width=config.width, height=config.height, fps=config.fps))
+    if config.camera.isdigit():
+        return OpenCVCamera(OpenCVCameraConfig(source=int(config.camera), width=config.width, height=config.height, fps=config.fps))
+    return OpenCVCamera(OpenCVCameraConfig(source=config.camera))
+
+
+def load_recognizer(path: str):
+    """The recognizer from ``path``, or a DeployError saying what to do."""
+    from sg.recognizer import Recognizer
+
+    if not Path(path).is_file():
+        raise DeployError(f"--checkpoint {path}: file not found (the shipped model is {DEFAULT_CHECKPOINT}; "
+                          "train one with the recognizer's training CLI or copy it to the robot)")
+    return Recognizer.from_checkpoint(path)
+
+
+def make_robot(config: DeployConfig, clock):
+    """G1Robot over unitree_sdk2 (DDS), or one that logs every call (``--dry-run``)."""
+    from sg.hardware.g1 import G1Robot, G1RobotConfig
+
+    robot_config = G1RobotConfig(image_width=config.width)
+    if config.dry_run:
+        return G1Robot.dry_run(robot_config, clock)
+    return G1Robot.over_dds(config.domain, config.interface, robot_config, clock)
+
+
+# --- the run folder -------------------------------------------------------------------------------
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temp file in the same folder and os.replace."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _csv_text(columns: Sequence[str], rows: Sequence[dict]) -> str:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns))
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def new_run_folder(root: str, now: datetime | None = None) -> Path:
+    """``<root>/deploy-<UTC %Y%m%d-%H%M%S>[-k]/`` (the scenarios' naming), created."""
+    stamp = (now or datetime.now(timezone.utc)).strftime("%Y%m%d-%H%M%S")
+    path = Path(root) / f"deploy-{stamp}"
+    k = 1
+    while path.exists():
+        path = Path(root) / f"deploy-{stamp}-{k}"
+        k += 1
+    path.mkdir(parents=True)
+    return path
+
+
+def latency_summary(frames: Sequence[dict]) -> dict:
+    """Median and 95th percentile (ms) per module over the frames."""
+    out = {}
+    for key in FRAME_COLUMNS[4:]:
+        values = np.array([f[key] for f in frames], np.float64) * 1000.0
+        out[key] = {"median_ms": float(np.median(values)), "p95_ms": float(np.percentile(values, 95))} if len(values) else None
+    return out
+
+
+def format_report(summary: dict) -> str:
+    """The run's Markdown report."""
+    lines = [f"# Deployment run {summary['run']}", "",
+             f"- robot: {'dry run (nothing sent)' if summary['dry_run'] else 'G1 over unitree_sdk2'}",
+             f"- frames: {summary['frames']} ({summary['fps']:.1f} FPS), dropped (read timeouts): {summary['dropped_frames']}",
+             f"- commands: {summary['commands']} {summary['commands_by_behavior']}",
+             f"- robot-side safety stops: {len(summary['safety_events'])}",
+             f"- segments mined: {summary['segments_mined']}", "",
+             "| module | median ms | p95 ms |", "|---|---|---|"]
+    for key, value in summary["latency"].items():
+        if value is not None:
+            lines.append(f"| {key} | {value['median_ms']:.1f} | {value['p95_ms']:.1f} |")
+    lines += ["", f"Machine: {summary['machine']}"]
+    return "\n".join(lines) + "\n"
+
+
+# --- the loop ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class DeployResult:
+    """What a run did."""
+
+    path: Path
+    frames: int = 0
+    dropped: int = 0
+    commands: list[Command] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+
+
+def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
+    """Open everything, run the perception-control loop until stopped, write the run folder."""
+    from sg.control import make_observation
+    from sg.hardware.onnx_detector import OnnxDetector, OnnxDetectorConfig
+    from sg.hardware.onnx_pose import OnnxPoseConfig, OnnxPoseEstimator
+    from sg.perception.stack import PerceptionConfig, PerceptionStack
+    from sg.perception.tracking import BotSortTracker
+
+    if config.threads:
+        import torch
+
+        torch.set_num_threads(config.threads)
+    # fail fast, before the camera and the robot are opened
+    policy = resolve_policy(config.policy, config.policy_params)
+    recognizer = load_recognizer(config.checkpoint)
+    detector = OnnxDetector(OnnxDetectorConfig(model_path=config.det_model, providers=config.providers, threads=config.threads))
+    pose = OnnxPoseEstimator(OnnxPoseConfig(model_path=config.pose_model, providers=config.providers, threads=config.threads))
+    hfov = 2.0 * math.atan(math.tan(0.5 * pose.config.fovy_rad) * config.width / config.height)
+    stack = PerceptionStack(detector, BotSortTracker(), pose, recognizer, PerceptionConfig(hfov_rad=hfov))
+    latest_t = [0.0]
+    clock = (lambda: latest_t[0]) if config.replay else time.monotonic
+    camera = make_camera(config)
+    try:
+        robot = make_robot(config, clock)
+    except BaseException:
+        camera.close()
+        raise
+    path = new_run_folder(config.out)
+    result = DeployResult(path)
+    resolved = {**asdict(config), "providers": list(config.providers), "model_version": str(recognizer.version),
+                "classes": list(recognizer.classes), "policy_params_resolved": _params_dict(policy),
+                "machine": _machine(), "command": " ".join(sys.argv),
+                "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    atomic_write_text(path / "config.json", json.dumps(resolved, indent=2, sort_keys=True) + "\n")
+
+    miner = store = None
+    if config.mine:
+        from sg.segments.miner import SegmentMiner
+        from sg.segments.store import SegmentStore
+
+        store = SegmentStore(path / "segments")
+        miner = SegmentMiner(store, model_version=str(recognizer.version), session=path.name)
+    if not config.replay:
+        robot.start()  # control + watchdog thread on the wall clock: it stops the base even if this loop hangs
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    frames: list[dict] = []
+    last_action_t = -math.inf
+    t_start = time.monotonic()
+    bar = _progress(progress)
+    try:
+        while True:
+            if config.max_frames and result.frames >= config.max_frames:
+                break
+            if config.duration_s and time.monotonic() - t_start >= config.duration_s:
+                break
+            try:
+                frame = camera.read()
+            except TimeoutError as exc:
+                result.dropped += 1
+                log.warning("%s", exc)
+                continue
+            except EOFError:
+                break
+            latest_t[0] = frame.t
+            out = stack.step(frame)
+            c0 = time.perf_counter()
+            robot.observe(frame.t, out.people, bool(out.predictions))
+            if miner is not None:
+                miner.add_frame(frame)
+                for window, prediction in zip(out.windows, out.predictions):
+                    miner.observe(window, prediction)
+            command = policy.decide(make_observation(out, robot.state(), last_action_t), frame.t)
+            if command is not None and command.behavior is not Behavior.NONE:
+                robot.execute(command)
+                last_action_t = command.t
+                result.commands.append(command)
+                log.info("t=%.2f %s track=%s %s", command.t, command.behavior.value, command.track_id, command.reason)
+                _write_commands(path, result.commands)
+            if config.replay:
+                robot.tick(frame.t)
+            controller = time.perf_counter() - c0
+            frames.append({"index": frame.index, "t": frame.t, "tracks": len(out.tracks), "predictions": len(out.predictions),
+                           **{k: out.timings.get(k, 0.0) for k in FRAME_COLUMNS[4:9]}, "controller": controller,
+                           "total": out.timings.get("total", 0.0) + controller})
+            result.frames += 1
+            bar.update(1)
+    except KeyboardInterrupt:
+        log.info("interrupted: stopping the robot")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        bar.close()
+        robot.close()  # StopMove first, whatever happened
+        camera.close()
+        segments = 0
+        if miner is not None:
+            miner.flush(latest_t[0])
+            segments = len(miner.records)
+            miner.close()
+            store.close()
+        wall = time.monotonic() - t_start
+        atomic_write_text(path / "frames.csv", _csv_text(FRAME_COLUMNS, frames))
+        _write_commands(path, result.commands)
+        result.summary = _summary(path, config, frames, result, robot, segments, wall)
+        atomic_write_text(path / "summary.json", json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(path / "report.md", format_report(result.summary))
+    return result
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _progress(enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(desc="deploy", unit="frame", disable=not enabled, dynamic_ncols=True)
+
+
+def _params_dict(policy) -> dict | None:
+    params = getattr(policy, "params", None)
+    if params is None:
+        return None
+    return params.to_dict() if hasattr(params, "to_dict") else asdict(params)
+
+
+def _write_commands(path: Path, commands: Sequence[Command]) -> None:
+    rows = [{"t": c.t, "behavior": c.behavior.value, "track_id": c.track_id, "target_distance": c.target_distance,
+             "stop_at": c.stop_at, "reason": c.reason} for c in commands]
+    atomic_write_text(path / "commands.csv", _csv_text(COMMAND_COLUMNS, rows))
+
+
+def _summary(path: Path, config: DeployConfig, frames, result: DeployResult, robot, segments: int, wall: float) -> dict:
+    by_behavior: dict[str, int] = {}
+    for c in result.commands:
+        by_behavior[c.behavior.value] = by_behavior.get(c.behavior.value, 0) + 1
+    safety = [{"t": t, "event": e} for t, e in robot.events if e.startswith(("watchdog", "social distance", "approach:"))]
+    return {"run": path.name, "dry_run": config.dry_run, "frames": result.frames, "dropped_frames": result.dropped,
+            "wall_time_s": wall, "fps": result.frames / wall if wall > 0 else 0.0, "commands": len(result.commands),
+            "commands_by_behavior": by_behavior, "safety_events": safety, "segments_mined": segments,
+            "latency": latency_summary(frames), "machine": _machine()}
+
+
+def _machine() -> str:
+    return f"{platform.machine()} {platform.system()} {platform.release()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+# --- CLI ---------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI of the on-robot entry point."""
+    p = argparse.ArgumentParser(
+        prog="python -m sg.deploy",
+        description="Run SocioGesture on the robot: camera -> YOLO11n + RTMW (ONNX Runtime) -> BoT-SORT -> "
+                    "recognizer -> greeter policy -> Unitree G1 (unitree_sdk2), with uncertain-segment mining. "
+                    "Ctrl-C stops the robot (StopMove) and writes the run folder.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--camera", default="realsense",
+                   help="'realsense' (colour + aligned depth), a USB camera index (0), an RTSP/HTTP URL, or a video "
+                        "file (replayed on its own clock, deterministic)")
+    p.add_argument("--width", type=int, default=640, help="capture width (live cameras)")
+    p.add_argument("--height", type=int, default=480, help="capture height (live cameras)")
+    p.add_argument("--fps", type=int, default=30, help="capture rate (live cameras)")
+    p.add_argument("--det-model", default="models/yolo11n.onnx",
+                   help="YOLO11n ONNX file (Ultralytics export: `yolo export model=yolo11n.pt format=onnx imgsz=640`)")
+    p.add_argument("--pose-model", default="models/rtmw-l-256x192.onnx",
+                   help="RTMW whole-body ONNX file (end2end.onnx from the mmpose RTMW onnx_sdk zip)")
+    p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors + metadata)")
+    p.add_argument("--policy", default=DEFAULT_POLICY, help="greeter policy class as 'module.path:ClassName'")
+    p.add_argument("--policy-params", metavar="FILE", default=None,
+                   help="JSON parameters for the policy (for the conservative policy: ConservativeParams, e.g. "
+                        "threshold, cooldown_s, approach_stop_distance_m); default: the paper's values")
+    p.add_argument("--dry-run", action="store_true", help="log every robot command instead of sending it (no SDK needed)")
+    p.add_argument("--domain", type=int, default=0, help="DDS domain id: 0 for the robot, 1 for the simulator bridge")
+    p.add_argument("--interface", default=None, help="network interface wired to the robot (e.g. enp3s0); 'lo' for the simulator")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C or end of video)")
+    p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: no limit)")
+    p.add_argument("--mine", action="store_true", help="save uncertain segments (u > 0.3) with RGB clips under <run>/segments")
+    p.add_argument("--out", default="runs", help="root folder of run folders (a run writes <out>/deploy-<UTC time>/)")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads for torch and onnxruntime (0: library default)")
+    p.add_argument("--cpu", action="store_true", help="run the ONNX models on the CPU even when CUDA is available")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging verbosity")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> DeployConfig:
+    """DeployConfig from parsed CLI arguments."""
+    providers = ("CPUExecutionProvider",) if args.cpu else DeployConfig.providers
+    return DeployConfig(camera=args.camera, width=args.width, height=args.height, fps=args.fps, det_model=args.det_model,
+                        pose_model=args.pose_model, checkpoint=args.checkpoint, policy=args.policy,
+                        policy_params=args.policy_params, dry_run=args.dry_run, domain=args.domain,
+                        interface=args.interface, duration_s=args.duration, max_frames=args.max_frames, mine=args.mine,
+                        out=args.out, threads=args.threads, providers=providers)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from sg.hardware.cameras import CameraError
+
+    try:
+        result = run(config_from_args(args), progress=not args.no_progress)
+    except (ValueError, ImportError, CameraError) as exc:  # model files, checkpoints, cameras, SDK: all name themselves
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    s = result.summary
+    print(f"{s['frames']} frames at {s['fps']:.1f} FPS, {s['commands']} commands {s['commands_by_behavior']}, "
+          f"{len(s['safety_events'])} robot-side safety stops")
+    print(f"run folder: {result.path}  (config.json, commands.csv, frames.csv, summary.json, report.md)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

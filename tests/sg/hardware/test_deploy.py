@@ -1,0 +1,153 @@
+"""``python -m sg.deploy`` end to end on a recorded video, tiny ONNX models, a small checkpoint and a dry-run G1."""
+
+from __future__ import annotations
+
+import csv
+import json
+import textwrap
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("onnxruntime")
+
+from sg.deploy import DeployError, main, resolve_policy  # noqa: E402
+from sg.types import ALL_CLASSES  # noqa: E402
+
+N_FRAMES = 40
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    import torch
+
+    from sg.checkpoint import save_checkpoint
+    from sg.model import DualStreamGCN, ModelConfig
+
+    torch.manual_seed(0)
+    config = ModelConfig.small()
+    path = tmp_path_factory.mktemp("ckpt") / "small.safetensors"
+    save_checkpoint(path, DualStreamGCN(config, len(ALL_CLASSES)),
+                    {"classes": list(ALL_CLASSES), "layout": config.layout, "model_config": config.to_dict()})
+    return path
+
+
+@pytest.fixture(scope="module")
+def session_video(tmp_path_factory):
+    """A red 640x480 session: the fake detector sees one person in every frame."""
+    path = tmp_path_factory.mktemp("video") / "session.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    for i in range(N_FRAMES):
+        bgr = np.zeros((480, 640, 3), np.uint8)
+        bgr[..., 2] = 255
+        bgr[10:20, 10 + i:20 + i] = 0  # a little motion
+        writer.write(bgr)
+    writer.release()
+    return path
+
+
+@pytest.fixture()
+def eager_policy(tmp_path, monkeypatch):
+    """An importable policy module that approaches the target at its first prediction: the dotted-path lookup's test subject."""
+    (tmp_path / "eager_policy.py").write_text(textwrap.dedent('''
+        from sg.types import Behavior, Command
+
+        class EagerPolicy:
+            def __init__(self):
+                self.done = False
+
+            def reset(self):
+                self.done = False
+
+            def decide(self, obs, now):
+                p = obs.target_person
+                if self.done or p is None or p.prediction is None:
+                    return None
+                self.done = True
+                return Command(Behavior.APPROACH, now, p.track_id, p.distance, reason="eager")
+    '''))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    return "eager_policy:EagerPolicy"
+
+
+def _args(video, yolo, rtmw, ckpt, out, *extra):
+    return ["--camera", str(video), "--det-model", str(yolo), "--pose-model", str(rtmw), "--checkpoint", str(ckpt),
+            "--out", str(out), "--dry-run", "--no-progress", "--cpu", "--threads", "1", *extra]
+
+
+def _run_folder(out):
+    (folder,) = list(out.iterdir())
+    return folder
+
+
+def test_deploy_replays_a_video_and_writes_the_run_folder(tmp_path, session_video, yolo_path, rtmw_path, checkpoint):
+    out = tmp_path / "runs"
+    assert main(_args(session_video, yolo_path, rtmw_path, checkpoint, out, "--mine")) == 0
+    folder = _run_folder(out)
+    assert folder.name.startswith("deploy-")
+    for name in ("config.json", "commands.csv", "frames.csv", "summary.json", "report.md"):
+        assert (folder / name).is_file(), name
+    config = json.loads((folder / "config.json").read_text())
+    assert config["policy"] == "policies.conservative:ConservativePolicy"
+    assert config["policy_params_resolved"]["threshold"] == 0.7 and config["dry_run"] is True
+    with open(folder / "frames.csv") as f:
+        frames = list(csv.DictReader(f))
+    assert len(frames) == N_FRAMES
+    assert all(int(r["tracks"]) <= 1 for r in frames) and sum(int(r["tracks"]) for r in frames) > N_FRAMES // 2
+    assert sum(int(r["predictions"]) for r in frames) >= 2  # windows of 16 frames, stride 8
+    assert [float(r["t"]) for r in frames[:3]] == pytest.approx([0.0, 1 / 30, 2 / 30])  # the file's clock
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["frames"] == N_FRAMES and summary["dropped_frames"] == 0
+    assert summary["latency"]["total"]["median_ms"] > 0
+    assert "dry run" in (folder / "report.md").read_text()
+    assert (folder / "segments").is_dir()
+
+
+def test_policy_by_dotted_path_drives_the_dry_run_robot_deterministically(tmp_path, session_video, yolo_path, rtmw_path,
+                                                                          checkpoint, eager_policy, caplog):
+    caplog.set_level("INFO", logger="sg.hardware.g1")
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"runs{k}"
+        assert main(_args(session_video, yolo_path, rtmw_path, checkpoint, out, "--policy", eager_policy)) == 0
+        runs.append((_run_folder(out) / "commands.csv").read_text())
+    assert runs[0] == runs[1]  # a replayed session gives the same commands
+    rows = list(csv.DictReader(runs[0].splitlines()))
+    assert [r["behavior"] for r in rows] == ["approach"] and rows[0]["reason"] == "eager"
+    assert "dry-run move(" in caplog.text       # the approach went to the (dry-run) SDK link
+    assert "dry-run stop_move()" in caplog.text  # and the exit stopped the base
+
+
+def test_missing_model_file_is_a_clear_error(tmp_path, session_video, rtmw_path, checkpoint, capsys):
+    rc = main(_args(session_video, tmp_path / "absent.onnx", rtmw_path, checkpoint, tmp_path / "runs"))
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "absent.onnx" in err and "yolo export" in err
+    assert not (tmp_path / "runs").exists()  # nothing was started
+
+
+def test_resolve_policy_errors_name_the_problem(tmp_path):
+    with pytest.raises(DeployError, match="cannot import module 'no_such_module'"):
+        resolve_policy("no_such_module:Policy")
+    with pytest.raises(DeployError, match="has no attribute 'Nope'"):
+        resolve_policy("policies.conservative:Nope")
+    with pytest.raises(DeployError, match="file not found"):
+        resolve_policy("policies.conservative:ConservativePolicy", str(tmp_path / "none.json"))
+
+
+def test_resolve_policy_loads_params_through_the_params_type(tmp_path):
+    from policies.conservative import ConservativeParams
+
+    path = tmp_path / "params.json"
+    ConservativeParams(threshold=0.9, cooldown_s=3.0).save(path)
+    policy = resolve_policy("policies.conservative:ConservativePolicy", str(path))
+    assert policy.params.threshold == 0.9 and policy.params.cooldown_s == 3.0
+
+
+def test_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    for flag in ("--camera", "--det-model", "--pose-model", "--policy", "--dry-run", "--interface", "--mine"):
+        assert flag in text
