@@ -236,3 +236,58 @@ def test_bad_trace_files_name_the_file_and_field(tmp_path):
 def test_reward_config_keeps_safety_dominant():
     with pytest.raises(ValueError, match="stop_approach"):
         RewardConfig(stop_approach=0.0)
+
+
+# --- full mode: the MuJoCo world and the perception stack ------------------------------------------
+
+
+def _come_after(t0: float):
+    """Scripted recognizer output: 'come' at p=0.9 after t0, 'scratch_head' at p=0.5 before."""
+    return lambda t_end, track_id: ("come", 0.9) if t_end > t0 else ("scratch_head", 0.5)
+
+
+def test_full_mode_check_env_and_camera_render(scripted):
+    from scenarios.env.live import FullModeConfig
+
+    env = gym.make(GREETER, mode="full", full=FullModeConfig(participants=1, gestures=("wave",)),
+                   recognizer=scripted(_come_after(1.5)), render_mode="rgb_array")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped)
+        env.reset(seed=0)
+        obs, *_ = env.step(0)
+        assert obs["person"][0] == 1.0 and 1.5 < obs["person"][5] < 3.0   # the participant, 2.0-2.5 m away
+        image = env.render()
+        assert image.shape == (480, 640, 3) and image.dtype == np.uint8
+    finally:
+        env.close()
+        env.close()
+
+
+@pytest.mark.slow
+def test_fast_mode_replays_full_mode_trials_faithfully(scripted, tmp_path):
+    """Record traces in full mode, then run the paper's policy in both modes: the same trials."""
+    from policies.conservative import ConservativeParams
+    from scenarios.env.live import FullModeConfig
+    from scenarios.env.traces import record_traces
+
+    config = FullModeConfig(participants=1, gestures=("come", "stop"))
+    record_traces(config, recognizer=scripted(_come_after(1.5)), progress=False).save(tmp_path / "t.npz")
+    outcomes = {}
+    for mode, kwargs in (("fast", dict(traces=tmp_path / "t.npz")),
+                         ("full", dict(full=config, recognizer=scripted(_come_after(1.5))))):
+        env = gym.make(PARAMS, mode=mode, **kwargs).unwrapped
+        env.reset(seed=0, options={"trials": "all"})
+        _, reward, _, _, info = env.step(env.action_from_params(ConservativeParams()))
+        env.close()
+        outcomes[mode] = (reward, info["records"])
+    (r_fast, fast), (r_full, full) = outcomes["fast"], outcomes["full"]
+    assert r_fast == r_full
+    for a, b in zip(fast, full):
+        for key in ("gesture", "first_action", "success", "stop_approach", "recognized", "duration_s"):
+            assert a[key] == b[key], key
+        assert a["time_to_action_s"] == pytest.approx(b["time_to_action_s"], abs=1e-6)
+        assert a["min_distance_m"] == pytest.approx(b["min_distance_m"], abs=0.01)
+    come = next(r for r in fast if r["gesture"] == "come")
+    assert come["first_action"] == "approach" and come["success"] and come["min_distance_m"] >= 1.0
