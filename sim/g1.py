@@ -30,7 +30,7 @@ JOINT_NAMES: tuple[str, ...] = (
 )
 PELVIS = "pelvis"
 HEAD_BODY = "torso_link"  # the head (and its D435i) is rigidly part of torso_link
-CAMERAS = {"greeter": "head_cam", "factory": "head_cam_factory"}
+CAMERAS = {"greeter": "head_cam", "factory": "head_cam_factory"}  # greeter: 2 deg up; factory: 47.6 deg down
 STAND_PELVIS_Z = 0.793  # initial body height of the source model; feet just clear the floor
 
 # Stand pose of the facts table's keyframe: legs and waist 0, arms relaxed.

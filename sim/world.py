@@ -48,7 +48,7 @@ class WorldConfig:
 
     variant: str = "indoor"
     props: tuple[PropSpec, ...] = ()
-    camera: str = "greeter"              # "greeter" (3 deg down) or "factory" (47.6 deg down)
+    camera: str = "greeter"              # "greeter" (2 deg up) or "factory" (47.6 deg down)
     width: int = 640
     height: int = 480
     fps: float = 30.0

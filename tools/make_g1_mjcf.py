@@ -19,9 +19,10 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 # Greeter mount: the factory D435i looks 47.6 deg down (manipulation). A greeter must frame a
-# standing adult 1-4 m away; 3 deg down puts 0.36-1.92 m of a person 2 m away inside the
-# 42.5 deg vertical field of view (knees to a hand raised above the head).
-GREETER_PITCH_DEG = 3.0
+# standing adult 1-4 m away, including a hand waved above the head (up to 2.25 m in our pools).
+# Pitched 2 deg *up* (-2 deg down), the 42.5 deg vertical field of view spans 0.57-2.12 m of a
+# person 2 m away and 0.36-2.34 m at 2.5 m (thighs or knees to a raised hand).
+GREETER_PITCH_DEG = -2.0
 FOVY_DEG = 42.5  # D435 colour sensor vertical FOV; a 640x480 render then spans 54.9 deg horizontally
 
 # Contact bits: robot collision geoms touch avatars only (the base is carried by a support).

@@ -126,7 +126,7 @@
             <geom name="head_collision" class="collision" type="sphere" size="0.06" pos="0 0 0.43" quat="1 0 0 0"/>
             <site name="imu_in_torso" pos="-0.03959 -0.00224 0.14792" quat="1 0 0 0" size="0.01"/>
             <camera name="head_cam_factory" pos="0.0576235 0.01753 0.42987" xyaxes="0 -1 0 0.7384553 0 0.6743024" fovy="42.5"/>
-            <camera name="head_cam" pos="0.0576235 0.01753 0.42987" xyaxes="0 -1 0 0.05233596 0 0.9986295" fovy="42.5"/>
+            <camera name="head_cam" pos="0.0576235 0.01753 0.42987" xyaxes="0 -1 0 -0.0348995 0 0.9993908" fovy="42.5"/>
             <site name="head_cam_site" pos="0.0576235 0.01753 0.42987" size="0.01"/>
             <body name="left_shoulder_pitch_link" pos="0.0039563 0.10022 0.24778" quat="0.990264 0.139201 1.38722e-05 -9.86868e-05">
               <joint name="left_shoulder_pitch_joint" type="hinge" axis="0 1 0" range="-3.0892 2.6704" actuatorfrcrange="-25 25" armature="0.01" frictionloss="0.3" damping="0"/>

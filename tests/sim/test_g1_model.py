@@ -43,7 +43,7 @@ def test_head_camera_height_and_mounts(g1):
     np.testing.assert_allclose(data.cam_xpos[factory], data.cam_xpos[greeter])
     forward = lambda c: -data.cam_xmat[c].reshape(3, 3)[:, 2]  # noqa: E731
     assert np.degrees(np.arcsin(-forward(factory)[2])) == pytest.approx(47.6, abs=0.1)
-    assert np.degrees(np.arcsin(-forward(greeter)[2])) == pytest.approx(3.0, abs=0.1)
+    assert np.degrees(np.arcsin(-forward(greeter)[2])) == pytest.approx(-2.0, abs=0.1)  # 2 deg up
     assert model.cam_fovy[greeter] == pytest.approx(42.5)
 
 

@@ -1,0 +1,106 @@
+"""World benchmark: step + head-camera render + sensors per frame, for 1 and 3 people in view.
+
+    python -m sim.bench                      # 1 and 3 people, 150 frames each, 640x480
+    python -m sim.bench --people 1 2 3 --frames 300 --depth --out runs/bench.json
+
+Prints the median and 95th percentile of each part (milliseconds per frame) and the frame rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from sg.types import Track  # noqa: E402
+from sim.world import PersonSpec, World, WorldConfig  # noqa: E402
+
+PARTS = ("step", "render", "detect", "pose")
+_PLACES = ((2.2, 0.0), (2.8, -0.3), (3.3, 0.3), (2.5, 0.35), (3.0, -0.35))
+
+
+def _people(n: int) -> list[PersonSpec]:
+    from sim.motion.gestures import GESTURES, perform
+    from sim.motion.participants import make_pool
+
+    pool = make_pool("live")
+    return [PersonSpec(perform(pool[k % len(pool)], GESTURES[k % len(GESTURES)], 0), *_PLACES[k % len(_PLACES)])
+            for k in range(n)]
+
+
+def run(n_people: int, frames: int, config: WorldConfig, seed: int = 0) -> dict[str, np.ndarray]:
+    """Per-frame seconds of each part for ``frames`` frames with ``n_people`` in view."""
+    times = {p: np.zeros(frames) for p in PARTS}
+    with World(config, seed=seed) as world:
+        world.reset(_people(n_people), seed=seed)
+        for _ in range(5):  # warm up: GL contexts, caches
+            world.step()
+            world.detector.detect(world.camera.read())
+        for k in range(frames):
+            t0 = time.perf_counter()
+            world.step()
+            t1 = time.perf_counter()
+            frame = world.camera.read()
+            t2 = time.perf_counter()
+            det = world.detector.detect(frame)
+            t3 = time.perf_counter()
+            tracks = [Track(j, det.xyxy[j], float(det.score[j])) for j in range(len(det))]
+            world.pose_estimator.estimate(frame, tracks)
+            t4 = time.perf_counter()
+            for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                times[part][k] = dt
+    times["total"] = sum(times[p] for p in PARTS)
+    return times
+
+
+def summarize(times: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Median and p95 in milliseconds per part."""
+    return {p: {"median_ms": float(np.median(v) * 1e3), "p95_ms": float(np.percentile(v, 95) * 1e3)}
+            for p, v in times.items()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    p = argparse.ArgumentParser(prog="python -m sim.bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--people", type=int, nargs="+", default=[1, 3], help="people in view for each run (default 1 3)")
+    p.add_argument("--frames", type=int, default=150, help="frames timed per run (default 150)")
+    p.add_argument("--width", type=int, default=640, help="head-camera width in pixels (default 640)")
+    p.add_argument("--height", type=int, default=480, help="head-camera height in pixels (default 480)")
+    p.add_argument("--variant", default="indoor", choices=("indoor", "outdoor"), help="scene variant")
+    p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"), help="sensor mode")
+    p.add_argument("--depth", action="store_true", help="also render the depth image every frame")
+    p.add_argument("--no-physics", action="store_true", help="pose the robot kinematically (no MuJoCo stepping)")
+    p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
+    args = p.parse_args(argv)
+    if args.frames < 1 or min(args.people) < 1:
+        p.error("--frames and --people must be >= 1")
+    config = WorldConfig(variant=args.variant, width=args.width, height=args.height, sensing=args.sensing,
+                         depth=args.depth, robot_dynamics=not args.no_physics, max_people=max(args.people))
+    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL={os.environ['MUJOCO_GL']}"
+    print(f"sim.bench: {args.width}x{args.height}, {args.frames} frames, {args.variant}, {args.sensing}"
+          f"{', depth' if args.depth else ''}; {machine}")
+    print(f"{'people':>6} " + " ".join(f"{part:>15}" for part in PARTS + ("total",)) + f" {'fps':>6}")
+    report = {"config": vars(args) | {"out": str(args.out) if args.out else None}, "machine": machine, "runs": {}}
+    for n in args.people:
+        s = summarize(run(n, args.frames, config))
+        report["runs"][str(n)] = s
+        cells = " ".join(f"{s[part]['median_ms']:6.1f} ({s[part]['p95_ms']:5.1f})" for part in PARTS + ("total",))
+        print(f"{n:>6} {cells} {1000.0 / s['total']['median_ms']:6.1f}")
+    print("cells: median (p95) milliseconds per frame")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
+        tmp.write_text(json.dumps(report, indent=2))
+        os.replace(tmp, args.out)
+
+
+if __name__ == "__main__":
+    main()
