@@ -170,7 +170,7 @@ def _wave(k: _Take) -> None:
     osc = k.stroke_osc(k.style["hz"], k.style["cycles"])
     target = k.from_shoulder(k.side, offset)[None, :] + k.arm * np.stack(
         [np.zeros_like(osc), m * sway * amp * osc, -0.05 * amp * osc ** 2], -1)
-    along = np.stack([np.full_like(osc, 0.05), m * 0.1 + np.tan(tilt * osc), np.ones_like(osc)], -1)
+    along = np.stack([np.full_like(osc, 0.05), m * (0.1 + np.tan(tilt * amp * osc)), np.ones_like(osc)], -1)
     spread = float(k.rng.uniform(0.0, 1.0))
     fingers = SHAPES["open"] * (1 - spread) + SHAPES["spread"] * spread
     k.set_arm(k.side, target=target, along=along, palm=[1.0, -m * 0.15, 0.0], fingers=fingers,
@@ -281,10 +281,10 @@ def _phone_call(k: _Take) -> None:
     k.pose.head_rpy[:, 1] += 0.03 * k.env * np.sin(2 * np.pi * 0.6 * k.t)  # small nods while talking
     ear = face.LEFT_EAR if m > 0 else face.RIGHT_EAR
     if k.style["phone"] == "y_shape":
-        point, anchor, fingers = ear + np.array([0.01, m * 0.02, 0.0]), 4, SHAPES["phone_y"]
-        along, palm = [0.9, 0.0, 0.4], [0.0, -m, 0.0]
+        point, anchor, fingers = ear + np.array([0.015, m * 0.012, 0.0]), 4, SHAPES["phone_y"]
+        along, palm = [0.8, 0.0, 0.5], [0.3, -m, 0.0]
     else:
-        point, anchor, fingers = ear + np.array([0.025, m * 0.045, -0.04]), 9, SHAPES["grip_phone"]
+        point, anchor, fingers = ear + np.array([0.025, m * 0.04, -0.03]), 9, SHAPES["grip_phone"]
         along, palm = [-0.2, -m * 0.15, 1.0], [0.1, -m, 0.0]
     target = k.head_point(point + k.jitter(0.008))
     k.set_arm(k.side, target=target, along=along, palm=palm, fingers=fingers, anchor=anchor,
