@@ -99,23 +99,27 @@ def idle(participant: Participant, duration_s: float, take: int = 0, *, fps: flo
     return make_recording(participant, body, pose, fps, UNLABELED, [], {"take": take, "motion": "idle"})
 
 
+def step_schedule(start: float, end: float, step_s: float, lead: int) -> list[tuple[int, float, float]]:
+    """Alternating (foot, lift-off, touch-down) steps while the body moves, then a closing step."""
+    steps: list[tuple[int, float, float]] = []
+    side, t0 = lead, start
+    while t0 < end:
+        steps.append((side, t0, t0 + step_s))
+        side, t0 = 1 - side, t0 + 0.5 * step_s + 0.05
+    steps.append((side, t0, t0 + step_s))   # the closing step brings the feet side by side
+    return steps
+
+
 def _step_feet(pose: Pose, body: Body, t: np.ndarray, pelvis_xy: np.ndarray, yaw: np.ndarray,
-               moving: tuple[float, float], step_s: float, stance_half: float, toe_out: float,
-               lift: float, lead: int) -> None:
+               steps: list[tuple[int, float, float]], step_s: float, stance_half: float, toe_out: float,
+               lift: float) -> None:
     """Place the feet by alternating steps toward where the pelvis will be (turning or walking)."""
-    start, end = moving
     ideal = np.zeros((t.shape[0], 2, 3))
     for side in (LEFT, RIGHT):
         offset = SIDE_SIGN[side] * stance_half
         ideal[:, side, 0] = pelvis_xy[:, 0] - np.sin(yaw) * offset
         ideal[:, side, 1] = pelvis_xy[:, 1] + np.cos(yaw) * offset
         ideal[:, side, 2] = body.ankle_height
-    steps: list[tuple[int, float, float]] = []
-    side, t0 = lead, start
-    while t0 < end + step_s:
-        steps.append((side, t0, t0 + step_s))
-        side, t0 = 1 - side, t0 + 0.5 * step_s + 0.05
-    steps.append((side, t0, t0 + step_s))  # the closing step brings the feet side by side
     fps = 1.0 / (t[1] - t[0]) if t.shape[0] > 1 else 30.0
     last = t.shape[0] - 1
     for side in (LEFT, RIGHT):
@@ -131,7 +135,9 @@ def _step_feet(pose: Pose, body: Body, t: np.ndarray, pelvis_xy: np.ndarray, yaw
             s = ramp(t, a, b)
             active = t >= a
             pos[active] = planted + (goal - planted) * s[active, None]
-            pos[active, 2] += lift * bump(s[active]) * (t[active] <= b)
+            # A short shuffle barely leaves the floor; a full stride lifts the foot fully.
+            height = lift * float(np.clip(np.linalg.norm(goal[:2] - planted[:2]) / 0.15, 0.15, 1.0))
+            pos[active, 2] += height * bump(s[active]) * (t[active] <= b)
             foot_yaw[active] = planted_yaw + (goal_yaw - planted_yaw) * s[active]
             planted, planted_yaw = goal.copy(), goal_yaw
         pose.ankle_target[:, side] = pos
@@ -145,7 +151,9 @@ def turn(participant: Participant, angle_rad: float, take: int = 0, *, fps: floa
     body = participant.body()
     speed = rng.uniform(1.6, 2.4) * participant.tempo           # rad/s
     turn_s = max(0.6, abs(angle_rad) / speed)
-    t = _frames(before_s + turn_s + after_s + 0.6, fps)
+    step_s = 0.42 / participant.tempo
+    steps = step_schedule(before_s, before_s + turn_s, step_s, LEFT if angle_rad > 0 else RIGHT)
+    t = _frames(steps[-1][2] + after_s, fps)
     pose = idle_layer(participant, body, t, rng)
     progress = ramp(t, before_s, before_s + turn_s)
     yaw = angle_rad * progress
@@ -154,8 +162,7 @@ def turn(participant: Participant, angle_rad: float, take: int = 0, *, fps: floa
     head_lead = angle_rad * (ramp(t, before_s - 0.15, before_s + turn_s - 0.2) - progress)
     pose.head_rpy[:, 2] += np.clip(head_lead, -0.5, 0.5)
     stance = body.hip_half + 0.01 + participant.posture["stance_extra"]
-    _step_feet(pose, body, t, pose.pelvis_pos[:, :2], yaw, (before_s, before_s + turn_s), 0.42 / participant.tempo,
-               stance, participant.posture["toe_out"], 0.04, LEFT if angle_rad > 0 else RIGHT)
+    _step_feet(pose, body, t, pose.pelvis_pos[:, :2], yaw, steps, step_s, stance, participant.posture["toe_out"], 0.04)
     meta = {"take": take, "motion": "turn", "angle_rad": float(angle_rad), "end_pose": _end_pose(angle_rad, 0.0, 0.0)}
     return make_recording(participant, body, pose, fps, UNLABELED, [], meta)
 
@@ -176,14 +183,16 @@ def walk_in(participant: Participant, distance_m: float, take: int = 0, *, fps: 
     walk_s = distance_m / speed + accel_s
     turn_s = abs(turn_rad) / (2.0 * participant.tempo) if turn_rad else 0.0
     start = 0.3
-    t = _frames(start + walk_s + turn_s + settle_s + 0.6, fps)
+    step_s = 0.55 / participant.tempo
+    # Stepping stops when the pelvis does (turning on the spot needs its own steps).
+    steps = step_schedule(start, start + walk_s - 0.5 * accel_s - 0.5 * step_s + turn_s, step_s, RIGHT)
+    t = _frames(steps[-1][2] + settle_s, fps)
     pose = idle_layer(participant, body, t, rng)
     # Trapezoid speed profile: eased start and stop, the distance covered exactly.
     progress = ramp(t, start, start + walk_s)
     x = distance_m * (0.5 * progress + 0.5 * np.clip((t - start - 0.5 * accel_s) / (walk_s - accel_s), 0.0, 1.0))
     pose.pelvis_pos[:, 0] += x
     walking = ramp(t, start, start + 0.4) * (1.0 - ramp(t, start + walk_s - 0.4, start + walk_s))
-    step_s = 0.55 / participant.tempo
     phase = 2.0 * np.pi * (t - start) / (2.0 * (0.5 * step_s + 0.05))
     pose.pelvis_pos[:, 2] += walking * (-0.015 + 0.012 * np.cos(2.0 * phase))
     pose.pelvis_pos[:, 1] += walking * 0.015 * np.sin(phase)
@@ -196,8 +205,7 @@ def walk_in(participant: Participant, distance_m: float, take: int = 0, *, fps: 
     yaw = turn_rad * ramp(t, start + walk_s, start + walk_s + max(turn_s, 1e-3)) if turn_rad else np.zeros_like(t)
     pose.pelvis_rpy[:, 2] += yaw
     stance = body.hip_half + 0.01 + participant.posture["stance_extra"]
-    _step_feet(pose, body, t, pose.pelvis_pos[:, :2], yaw,
-               (start, start + walk_s + turn_s), step_s, stance, participant.posture["toe_out"], 0.07, RIGHT)
+    _step_feet(pose, body, t, pose.pelvis_pos[:, :2], yaw, steps, step_s, stance, participant.posture["toe_out"], 0.07)
     meta = {"take": take, "motion": "walk_in", "distance_m": float(distance_m), "turn_rad": float(turn_rad),
             "end_pose": _end_pose(turn_rad, distance_m, 0.0)}
     return make_recording(participant, body, pose, fps, UNLABELED, [], meta)
