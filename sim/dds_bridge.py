@@ -12,7 +12,8 @@ commands hold for their lease and are followed with acceleration limits; it does
 keep people at a distance, so the social distance measured in a DDS run is what the robot
 backend itself achieved. Low-level ``rt/lowcmd`` sets the position targets of our position-
 servo model (kp/kd/tau are ignored: the world's actuators are position servos, not torque
-motors), and ``rt/arm_sdk`` blends upper-body targets with weight ``motor_cmd[29].q``.
+motors), and ``rt/arm_sdk`` blends upper-body targets with weight ``motor_cmd[29].q``; both
+hold their last message, as on the robot. CRC fields are not checked.
 
 ``DdsG1Robot`` sits in ``world.robot``: ``execute``/``state`` go to a G1Robot whose link is
 DDS, and ``world.step`` drives the bridge (publish, then the robot's control tick). Use
@@ -73,8 +74,6 @@ class DdsBridgeConfig:
     max_speed: float = 0.8           # m/s: what the G1's own controller would follow at most
     max_accel: float = 1.0           # m/s^2
     max_turn_rate: float = 1.5       # rad/s
-    lowcmd_hold_s: float = 0.1       # rt/lowcmd targets apply this long after the last message
-    arm_sdk_hold_s: float = 0.1      # rt/arm_sdk blend decays to 0 this long after the last message
     gait_speed: float = 0.5          # leg-swing amplitude 1 at this speed (animation only)
 
 
@@ -98,11 +97,10 @@ class SimLocomotion:
             self._motion: tuple[Behavior, float, float | None] | None = None  # (motion, start, hold at)
             self._arm_q = np.zeros(len(UPPER_BODY))
             self._arm_w = 0.0
-            self._arm_t = -math.inf
             self._low_q: np.ndarray | None = None
-            self._low_t = -math.inf
             self._gait = 0.0
-            self.requests: list[tuple[float, str, tuple]] = []  # what arrived over DDS, for inspection
+            self.requests: list[tuple[float, str, tuple]] = []  # RPC requests that arrived over DDS
+            self.arm_sdk_messages = 0
 
     # --- service handlers (DDS threads) ------------------------------------------------------
     def set_velocity(self, vx: float, vy: float, vyaw: float, duration: float) -> None:
@@ -142,15 +140,14 @@ class SimLocomotion:
     def arm_sdk(self, q: np.ndarray, weight: float) -> None:
         """rt/arm_sdk: upper-body targets blended in with ``weight``."""
         with self._lock:
+            self.arm_sdk_messages += 1
             self._arm_q = np.asarray(q, np.float64).copy()
             self._arm_w = float(np.clip(weight, 0.0, 1.0))
-            self._arm_t = self.t
 
     def lowcmd(self, q: np.ndarray) -> None:
         """rt/lowcmd: position targets for all 29 joints."""
         with self._lock:
             self._low_q = np.asarray(q, np.float64).copy()
-            self._low_t = self.t
 
     # --- stepping (world thread) ------------------------------------------------------------------
     def update(self, t: float, dt: float) -> np.ndarray:
@@ -186,10 +183,12 @@ class SimLocomotion:
             else:
                 upper = list(UPPER_BODY)
                 q[upper] = motion.targets(elapsed)[upper]
-        if t - self._arm_t <= self.config.arm_sdk_hold_s and self._arm_w > 0:
+        # like the robot, the last rt/arm_sdk and rt/lowcmd commands hold until the next one (or a reset):
+        # a sender releases the arms by fading the weight to 0, not by going silent
+        if self._arm_w > 0:
             upper = list(UPPER_BODY)
             q[upper] = (1 - self._arm_w) * q[upper] + self._arm_w * self._arm_q
-        if self._low_q is not None and t - self._low_t <= self.config.lowcmd_hold_s:
+        if self._low_q is not None:
             q = self._low_q.copy()
         return q
 
@@ -344,7 +343,9 @@ class DdsG1Robot:
         self.loco = SimLocomotion(config)
         self.bridge = DdsBridge(world, self.loco, config)
         robot_config = robot_config or G1RobotConfig(**camera_geometry(world))
-        self.client = G1Robot(UnitreeSdkLink(config.domain_id, config.interface), robot_config, clock=lambda: float(world.t))
+        # loopback answers in milliseconds; a short timeout keeps discovery retries quick
+        self.client = G1Robot(UnitreeSdkLink(config.domain_id, config.interface, rpc_timeout_s=0.2), robot_config,
+                              clock=lambda: float(world.t))
         self._wait_for_services(connect_timeout_s)
 
     def _wait_for_services(self, timeout_s: float) -> None:

@@ -6,6 +6,7 @@ it does not ship, so the tests stub that one module (test-only workaround, ecosy
 
 from __future__ import annotations
 
+import os
 import sys
 import types
 
@@ -21,6 +22,10 @@ from sg.hardware.g1 import TASK_WAVE  # noqa: E402
 from sg.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402
 from sim.dds_bridge import DdsBridgeConfig, SimLocomotion, attach_dds_robot  # noqa: E402
 from sim.world import World, WorldConfig  # noqa: E402
+
+
+# One DDS domain per test process, so parallel runs on one machine (other sessions, CI) never cross-talk.
+CONFIG = DdsBridgeConfig(domain_id=100 + os.getpid() % 100, interface="lo")
 
 
 def test_locomotion_follows_a_velocity_lease_with_acceleration_limits():
@@ -46,10 +51,12 @@ def test_locomotion_blends_arm_sdk_targets_and_plays_tasks():
     q1 = loco.update(1 / 30, 1 / 30)
     np.testing.assert_allclose(q1[12:29], target)
     np.testing.assert_allclose(q1[:12], q[:12])           # legs untouched
+    np.testing.assert_allclose(loco.update(0.5, 1 / 30)[12:29], target)  # it holds, as on the robot
+    loco.arm_sdk(target, 0.0)                                             # released by fading the weight out
     assert loco.set_task(TASK_WAVE) == 0
-    assert loco.set_task(42) != 0                         # unknown task: "not implemented"
-    q2 = loco.update(1.0, 1 / 30)                          # arm_sdk went quiet, the wave plays
-    assert not np.allclose(q2[12:29], target)
+    assert loco.set_task(42) != 0                                         # unknown task: "not implemented"
+    q2 = loco.update(1.5, 1 / 30)                                         # 1 s into the wave
+    assert not np.allclose(q2[12:29], target) and not np.allclose(q2[12:29], q[12:29])
 
 
 def _stop_recognizer(stop_from: float):
@@ -110,7 +117,7 @@ def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
     rec = perform(make_pool("live", 1)[0], "stop", 0, lead_in_s=2.0)
     stop_from = float(rec.phases[0, 0])
     stack = PerceptionStack(world.detector, BotSortTracker(), world.pose_estimator, _stop_recognizer(stop_from))
-    robot, stack = attach_dds_robot(world, stack)
+    robot, stack = attach_dds_robot(world, stack, CONFIG)
     trace = Trace(robot)
     try:
         spec = TrialSpec(index=0, participant=rec.participant, gesture="stop", take=0, recording=rec, seed=1, distance_m=2.5)
@@ -137,7 +144,7 @@ def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
 
 def test_wave_back_over_dds_reaches_the_arm_task(dds_world):
     world = dds_world
-    robot, _ = attach_dds_robot(world, stack=None)
+    robot, _ = attach_dds_robot(world, None, CONFIG)
     try:
         world.reset([])
         robot.execute(Command(Behavior.WAVE_BACK, float(world.t)))
@@ -146,4 +153,42 @@ def test_wave_back_over_dds_reaches_the_arm_task(dds_world):
         assert ("set_task", (TASK_WAVE,)) in [(k, a) for _, k, a in robot.loco.requests]
         assert robot.state().busy
     finally:
+        robot.close()
+
+
+def test_lowstate_goes_out_and_arm_sdk_comes_in_over_dds(dds_world):
+    from unitree_sdk2py.core.channel import ChannelSubscriber
+    from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowState_
+
+    from sim.g1 import JOINT_NAMES
+
+    world = dds_world
+    robot, _ = attach_dds_robot(world, None, CONFIG)
+    states = []
+    sub = ChannelSubscriber("rt/lowstate", LowState_)
+    sub.Init(states.append, 10)
+    try:
+        world.reset([])
+        box = np.array([280, 60, 360, 230], np.float32)
+        person = types.SimpleNamespace(track_id=1, distance=1.0, xyxy=box, last_seen=0.0)
+        robot.execute(Command(Behavior.SALUTE, float(world.t), track_id=1, target_distance=1.0))
+        peak = 0.0
+        for _ in range(60):
+            person.last_seen = float(world.t)
+            robot.observe(float(world.t), [person], fresh_prediction=True)
+            world.step()
+            peak = max(peak, robot.loco._arm_w)
+        assert robot.loco.arm_sdk_messages > 20 and peak > 0.9   # the salute streamed over rt/arm_sdk
+        import time
+
+        deadline = time.monotonic() + 2.0
+        while not states and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert states, "no rt/lowstate message arrived"
+        raised = [s.motor_state[22].q for s in states]   # right shoulder pitch: 0.2 at stand, -1.35 saluting
+        assert min(raised) < -1.0 and max(raised) == pytest.approx(0.2, abs=1e-3)
+        assert JOINT_NAMES[22] == "right_shoulder_pitch_joint" and states[-1].tick > states[0].tick
+        assert abs(sum(v * v for v in states[-1].imu_state.quaternion) - 1.0) < 1e-3
+    finally:
+        sub.Close()
         robot.close()
