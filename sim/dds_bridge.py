@@ -449,7 +449,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = DdsBridgeConfig(domain_id=args.domain, interface=args.interface)
     with World(WorldConfig(sensing="ground-truth")) as world:
         loco = SimLocomotion(config)
-        world.robot = _ServedRobot(world, loco, DdsBridge(world, loco, config))
+        try:
+            bridge = DdsBridge(world, loco, config)
+        except ImportError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        world.robot = _ServedRobot(world, loco, bridge)
         world.reset([])
         start = time.monotonic()
         print(f"serving the simulated G1 on DDS domain {args.domain}, interface {args.interface} (Ctrl-C stops)")

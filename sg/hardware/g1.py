@@ -57,9 +57,13 @@ ARM_SDK_WEIGHT_INDEX = 29                           # motor_cmd[29].q is the arm
 UPPER_BODY = tuple(range(12, 29))                   # waist yaw/roll/pitch + both arms, motor order
 SDK_INSTALL_HINT = (
     "install unitree_sdk2py from source on the robot-side computer: `git clone "
-    "https://github.com/unitreerobotics/unitree_sdk2_python && cd unitree_sdk2_python && pip install -e .` "
-    "(Python 3.10 has cyclonedds 0.10.2 wheels; on 3.11 set CYCLONEDDS_HOME to a cyclonedds 0.10 install, "
-    "or for loopback simulation `pip install cyclonedds==11.0.1 && pip install --no-deps unitree-sdk2==1.0.1`)"
+    "https://github.com/unitreerobotics/unitree_sdk2_python && pip install cyclonedds==11.0.1 && "
+    "pip install --no-deps -e unitree_sdk2_python` (on Python 3.10 plain `pip install -e unitree_sdk2_python` "
+    "gets the cyclonedds 0.10.2 that Unitree documents)"
+)
+BROKEN_WHEEL_HINT = (
+    "this is the PyPI wheel unitree-sdk2 1.0.1, which imports a 'b2' package it does not ship (and lacks the g1 "
+    "clients and the CRC library)"
 )
 
 # Upper-body keyframes for motions the G1 has no built-in action for: (time s, {motor index: q rad}).
@@ -176,7 +180,8 @@ def import_sdk():
         import unitree_sdk2py  # noqa: F401
         from unitree_sdk2py.core import channel  # noqa: F401
     except ImportError as exc:
-        raise ImportError(f"the G1 backend needs unitree_sdk2py ({exc}); {SDK_INSTALL_HINT}") from exc
+        broken = f"; {BROKEN_WHEEL_HINT}" if "b2" in str(exc) else ""
+        raise ImportError(f"the G1 backend needs unitree_sdk2py ({exc}{broken}); {SDK_INSTALL_HINT}") from exc
     return unitree_sdk2py
 
 
