@@ -144,8 +144,11 @@ def _ridge(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, classes
     a = np.hstack([(train_x - mean) / std, np.ones((len(train_x), 1))])
     b = np.hstack([(test_x - mean) / std, np.ones((len(test_x), 1))])
     target = np.eye(classes)[train_y]
-    weights = np.linalg.solve(a.T @ a + ridge * np.eye(a.shape[1]), a.T @ target)
-    return np.argmax(b @ weights, axis=1)
+    if a.shape[0] < a.shape[1]:   # fewer windows than features: solve the (identical) dual problem
+        scores = b @ (a.T @ np.linalg.solve(a @ a.T + ridge * np.eye(a.shape[0]), target))
+    else:
+        scores = b @ np.linalg.solve(a.T @ a + ridge * np.eye(a.shape[1]), a.T @ target)
+    return np.argmax(scores, axis=1)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,47 @@
+"""python -m sim.motion: build writes loadable recordings and a manifest, sheet writes a PNG."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+import pytest
+
+from sim.motion.__main__ import main
+from sim.motion.recording import load_recording
+
+
+def test_build_writes_every_take_and_a_manifest(tmp_path):
+    assert main(["build", "--pool", "live", "--out", str(tmp_path), "--takes", "2", "--gestures", "wave,stop",
+                 "--participants", "2", "--quiet"]) == 0
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["pool"] == "live" and len(manifest["recordings"]) == 2 * 2 * 2
+    for entry in manifest["recordings"]:
+        rec = load_recording(tmp_path / entry["path"])
+        assert rec.label == entry["label"] and rec.participant == entry["participant"]
+    assert (tmp_path / "live01" / "wave_t01.npz").exists()
+
+
+def test_sheet_writes_a_png(tmp_path):
+    out = tmp_path / "sheet.png"
+    assert main(["sheet", "--out", str(out), "--participants", "2", "--gestures", "salute,phone_call"]) == 0
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape[0] > 400 and image.shape[1] > 800
+    assert image.min() < 100          # something was drawn
+
+
+def test_bad_arguments_fail_with_a_usage_message(capsys):
+    with pytest.raises(SystemExit):
+        main(["build", "--pool", "mars", "--out", "x"])
+    assert "invalid choice: 'mars'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["build", "--pool", "lab", "--out", "x", "--gestures", "dance"])
+    assert "unknown gesture" in capsys.readouterr().err
+
+
+def test_help_explains_every_subcommand():
+    result = subprocess.run([sys.executable, "-m", "sim.motion", "build", "--help"], capture_output=True, text=True, check=True)
+    for option in ("--pool", "--out", "--takes", "--gestures", "--fps", "--lead-in", "--tail"):
+        assert option in result.stdout
