@@ -153,6 +153,14 @@ def _check_probability(name: str, value) -> None:
         raise ConservativeParamsError(f"{name}: expected a probability in [0, 1], got {value!r}")
 
 
+def reaches(confidence: float, threshold: float) -> bool:
+    """Whether a probability reaches a threshold, compared at float32, the precision probabilities come in.
+
+    A softmax output of exactly 0.7 is stored as float32 0.69999999; in float64 it would miss 0.7.
+    """
+    return bool(np.float32(confidence) >= np.float32(threshold))
+
+
 @dataclass(frozen=True)
 class _Reading:
     """A fresh prediction of one track after optional smoothing."""
@@ -224,7 +232,7 @@ class ConservativePolicy:
             mean = np.mean(np.stack(hist), axis=0)
             k = int(np.argmax(mean))
             label, conf = pred.classes[k], float(mean[k])
-            reading = _Reading(label, conf, label in BEHAVIOR_MAP and conf >= self.params.threshold_for(label))
+            reading = _Reading(label, conf, label in BEHAVIOR_MAP and reaches(conf, self.params.threshold_for(label)))
             fresh[p.track_id] = reading
             if reading.confident:
                 self._latest_confident[p.track_id] = label
