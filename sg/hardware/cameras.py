@@ -104,6 +104,8 @@ class OpenCVCamera:
                 continue
             self._cap.set(prop, float(value))
             actual = self._cap.get(prop)
+            if actual <= 0:  # the backend cannot report this property: nothing to verify against
+                continue
             if not math.isclose(actual, float(value), rel_tol=0.02):
                 self._cap.release()
                 raise CameraError(f"camera {cfg.source!r} refused {name}={value} (actual={actual})")
