@@ -34,10 +34,11 @@ from typing import Sequence
 
 import numpy as np
 
-from sg.hardware.g1 import (
+from sg.hardware.g1 import G1Robot, G1RobotConfig
+from sg.hardware.g1_link import (
     API_EXECUTE_ACTION,
-    API_SET_VELOCITY,
     API_SET_TASK,
+    API_SET_VELOCITY,
     ARM_ACTION_RELEASE,
     ARM_API_VERSION,
     ARM_SDK_TOPIC,
@@ -51,8 +52,6 @@ from sg.hardware.g1 import (
     TASK_SHAKE_WITHDRAW,
     TASK_WAVE,
     UPPER_BODY,
-    G1Robot,
-    G1RobotConfig,
     UnitreeSdkLink,
     init_dds,
 )

@@ -8,16 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from sg.hardware.g1 import (
-    ARM_ACTION_RELEASE,
-    TASK_SHAKE_REACH,
-    TASK_SHAKE_WITHDRAW,
-    TASK_WAVE,
-    DryRunLink,
-    G1Robot,
-    G1RobotConfig,
-    upper_body_targets,
-)
+from sg.hardware.g1 import G1Robot, G1RobotConfig, upper_body_targets
+from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, DryRunLink
 from sg.robot import Robot
 from sg.types import Behavior, Command
 
