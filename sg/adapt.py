@@ -212,6 +212,35 @@ def gate(base: ClipMetrics, candidate: ClipMetrics, max_original_drop: float = 0
     return GateResult(not reasons, tuple(reasons), base, candidate, max_original_drop, min_new_gain)
 
 
+# --- fine-tuning (sg.train's loop, losses and occlusion augmentation) ----------------------------
+
+
+def fine_tune(model: DualStreamGCN, classes: Sequence[str], data: WindowDataset, base_meta: dict,
+              config: AdaptConfig, work_dir: str | Path, *, val: WindowDataset | None = None,
+              resume: bool = True, progress: bool = True) -> tuple[DualStreamGCN, dict]:
+    """Fine-tune an expanded model with ``sg.train.train``: same training mode, features and losses as the base.
+
+    lr ``config.lr`` on a per-iteration cosine without warm-up (the frozen-backbone epochs play
+    that role), ``config.epochs`` epochs, the backbone frozen for ``freeze_backbone_epochs``.
+    ``work_dir`` holds sg.train's history and resume point, so an interrupted run continues.
+    """
+    from sg.features import FeatureConfig
+    from sg.train import TrainConfig, train
+
+    base_train = base_meta.get("train_config") or {}
+    tc = TrainConfig(
+        mode=str(base_train.get("mode", "occlusion_aug")),  # the paper adapts the occlusion-augmentation model
+        epochs=config.epochs, batch_size=config.batch_size, lr=config.lr, warmup_epochs=0, seed=config.seed,
+        freeze_backbone_epochs=config.freeze_backbone_epochs, model=model.config,
+        features=FeatureConfig(**base_meta.get("feature_config", {})),
+    )
+    if data.classes != tuple(classes):
+        raise AdaptationError(f"fine_tune: training set classes {list(data.classes)} are not {list(classes)}")
+    path = train(data, tc, work_dir, val=val, init_model=model, resume=resume, progress=progress)
+    tuned, meta = load_model(path)
+    return tuned, meta
+
+
 # --- the whole step -----------------------------------------------------------------------------
 
 
@@ -261,6 +290,8 @@ def adapt(
     config: AdaptConfig = AdaptConfig(),
     val_fraction: float = 0.2,
     command: str = "",
+    work_dir: str | Path | None = None,
+    resume: bool = True,
     progress: bool = True,
 ) -> AdaptResult:
     """Expand, fine-tune with rehearsal, gate on held-out data; write ``out`` only when the gate passes."""
@@ -288,7 +319,9 @@ def adapt(
     train_set = WindowDataset.concat([rehearsal, pseudo])
 
     candidate = expand_classifier(base, old, vocab, seed=config.seed)
-    candidate, train_meta = fine_tune(candidate, vocab, train_set, base_meta, config, progress=progress)
+    work = Path(work_dir) if work_dir is not None else Path(out).with_name(Path(out).stem + ".work")
+    candidate, train_meta = fine_tune(candidate, vocab, train_set, base_meta, config, work, val=validation,
+                                      resume=resume, progress=progress)
 
     base_m = clip_metrics(window_probabilities(base, old, validation, vocab, config.eval_batch), validation, old)
     cand_m = clip_metrics(window_probabilities(candidate, vocab, validation, vocab, config.eval_batch), validation, old)
@@ -356,6 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gate: largest allowed drop of original-class clip accuracy, in points (default 1)")
     p.add_argument("--min-new-gain", type=float, default=100 * d.min_new_gain,
                    help="gate: new-class clip accuracy must rise by more than this many points (default 0)")
+    p.add_argument("--work-dir", default=None,
+                   help="sg.train's folder (history, resume point); default: <out without suffix>.work next to --out")
+    p.add_argument("--no-resume", action="store_true", help="start fine-tuning afresh even if --work-dir has a resume point")
     p.add_argument("--report", default=None, help="also write the gate's figures as JSON here, passed or not")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -378,7 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         validation = _load_windows(args.validation, "validation") if args.validation else None
         command = "python -m sg.adapt " + " ".join(sys.argv[1:] if argv is None else argv)
         result = adapt(args.base, rehearsal, pseudo, args.out, validation=validation, classes=args.classes,
-                       config=config, val_fraction=args.val_fraction, command=command, progress=not args.no_progress)
+                       config=config, val_fraction=args.val_fraction, command=command, work_dir=args.work_dir,
+                       resume=not args.no_resume, progress=not args.no_progress)
     except (AdaptationError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

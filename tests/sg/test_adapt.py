@@ -130,3 +130,76 @@ def test_gate_tolerance_is_one_point_by_default():
     assert gate(mk(0.985, 0.0), mk(0.975, 0.6)).passed          # -1.0 point: allowed
     assert not gate(mk(0.985, 0.0), mk(0.970, 0.6)).passed      # -1.5 points: refused
     assert not gate(mk(0.985, 0.0), mk(0.99, float("nan"))).passed
+
+
+# --- the whole step, with sg.train's real loop (tiny data, few epochs) ---------------------------
+
+from sg.adapt import AdaptConfig, adapt, main, split_by_clip  # noqa: E402
+from sg.bench import synthetic_dataset  # noqa: E402
+from sg.checkpoint import read_metadata  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """(base 7-class checkpoint, rehearsal, pseudo, validation) from the constructed gesture dataset."""
+    from sg.train import TrainConfig, train
+
+    root = tmp_path_factory.mktemp("adapt")
+    full = synthetic_dataset(num_classes=10, subjects=2, clips_per_class=2, frames=24, seed=0, classes=ALL_CLASSES)
+    orig = np.isin(full.label, [ALL_CLASSES.index(c) for c in ORIGINAL_CLASSES])
+    rehearsal = remap_labels(full.subset(orig & (full.subject == "s00")), ORIGINAL_CLASSES)
+    pseudo = full.subset(~orig & (full.subject == "s00"))
+    val = full.subset(full.subject == "s01")
+    base = train(full.subset(orig), TrainConfig(epochs=1, model=ModelConfig.small(), classes=ORIGINAL_CLASSES,
+                                                warmup_epochs=0), root / "base", progress=False)
+    return root, base, rehearsal, pseudo, val
+
+
+def test_adapt_writes_the_checkpoint_with_the_gate_figures_when_the_gate_passes(tiny):
+    root, base, rehearsal, pseudo, val = tiny
+    cfg = AdaptConfig(epochs=1, freeze_backbone_epochs=1, max_original_drop=1.0, min_new_gain=-1.0)  # always passes
+    result = adapt(base, rehearsal, pseudo, root / "pass.safetensors", validation=val, config=cfg, progress=False,
+                   command="python -m sg.adapt test")
+    assert result.gate.passed and result.checkpoint == root / "pass.safetensors"
+    assert result.classes == ALL_CLASSES  # base classes, then the pseudo set's others
+    meta = read_metadata(result.checkpoint)
+    assert meta["classes"] == list(ALL_CLASSES)
+    gate_meta = meta["adaptation"]["gate"]
+    assert gate_meta["passed"] and gate_meta["base"]["clips"] == len(set(val.clip.tolist()))
+    assert gate_meta["candidate"]["original_accuracy"] == result.gate.candidate.original_accuracy
+    assert meta["adaptation"]["added_classes"] == ["handshake", "salute", "thumbs_up"]
+    assert meta["adaptation"]["command"] == "python -m sg.adapt test"
+    assert meta["train_config"]["lr"] == 0.005 and meta["train_config"]["freeze_backbone_epochs"] == 1
+
+
+def test_adapt_writes_nothing_when_the_gate_refuses(tiny):
+    root, base, rehearsal, pseudo, val = tiny
+    cfg = AdaptConfig(epochs=1, freeze_backbone_epochs=0, max_original_drop=0.0, min_new_gain=1.0)  # cannot pass
+    result = adapt(base, rehearsal, pseudo, root / "refused.safetensors", validation=val, config=cfg, progress=False)
+    assert not result.gate.passed and result.checkpoint is None
+    assert not (root / "refused.safetensors").exists()
+
+
+def test_cli_exit_codes_and_report(tiny, tmp_path, capsys):
+    root, base, rehearsal, pseudo, val = tiny
+    rehearsal.save(tmp_path / "r.npz")
+    pseudo.save(tmp_path / "p.npz")
+    args = ["--base", str(base), "--rehearsal", str(tmp_path / "r.npz"), "--pseudo", str(tmp_path / "p.npz"),
+            "--epochs", "1", "--freeze-epochs", "0", "--no-progress", "--threads", "1"]
+    code = main(args + ["--out", str(tmp_path / "x.safetensors"), "--min-new-gain", "100", "--report",
+                        str(tmp_path / "gate.json")])
+    assert code == 1 and not (tmp_path / "x.safetensors").exists()
+    out = capsys.readouterr().out
+    assert "REFUSED" in out and "not written" in out
+    import json
+    report = json.loads((tmp_path / "gate.json").read_text())
+    assert report["checkpoint"] is None and report["gate"]["passed"] is False
+    assert main(args + ["--out", str(tmp_path / "y.safetensors"), "--pseudo", str(tmp_path / "missing.npz")]) == 2
+    assert "--pseudo" in capsys.readouterr().err
+
+
+def test_split_by_clip_keeps_clips_whole():
+    data = random_windows(40, ALL_CLASSES, seed=5, per_clip=4)
+    train_part, held = split_by_clip(data, 0.25, seed=0)
+    assert len(train_part) + len(held) == 40
+    assert not set(train_part.clip.tolist()) & set(held.clip.tolist())
