@@ -16,7 +16,7 @@ import pytest
 pytest.importorskip("cyclonedds")
 if "unitree_sdk2py.b2" not in sys.modules:
     sys.modules["unitree_sdk2py.b2"] = types.ModuleType("unitree_sdk2py.b2")
-pytest.importorskip("unitree_sdk2py.core.channel")
+pytest.importorskip("unitree_sdk2py.core.channel", exc_type=ImportError)
 
 from sg.hardware.g1_link import TASK_WAVE  # noqa: E402
 from sg.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402

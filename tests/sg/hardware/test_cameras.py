@@ -153,7 +153,7 @@ class VirtualRealSense:
 
 
 def test_realsense_colour_and_aligned_depth_from_a_virtual_device():
-    rs = pytest.importorskip("pyrealsense2")
+    rs = pytest.importorskip("pyrealsense2", exc_type=ImportError)  # also when libusb is missing
     virtual = VirtualRealSense(rs, depth_mm=2350)
     ticks = iter(np.arange(100.0, 200.0, 1.0))
     cam = RealSenseCamera.from_syncer(virtual.syncer, 0.001, RealSenseCameraConfig(width=W, height=H, read_timeout_s=2.0), clock=lambda: float(next(ticks)))
@@ -179,7 +179,7 @@ def test_realsense_colour_and_aligned_depth_from_a_virtual_device():
 
 
 def test_realsense_without_a_device_says_so():
-    rs = pytest.importorskip("pyrealsense2")
+    rs = pytest.importorskip("pyrealsense2", exc_type=ImportError)  # also when libusb is missing
     if len(rs.context().query_devices()) > 0:
         pytest.skip("a real RealSense is connected")
     with pytest.raises(CameraNotFoundError, match="no RealSense device connected"):
