@@ -93,10 +93,15 @@ class _Take:
         if target is not None:
             target = np.broadcast_to(np.asarray(target, dtype=np.float64), p.wrist_target[:, side].shape)
             path = target + (0.0 if via is None else bump(e)[:, None] * np.asarray(via))
-            p.wrist_target[:, side] = _blend(p.wrist_target[:, side], path, e)
+            # A held hand is never perfectly still: slow drift of a few millimetres.
+            drift = self.participant.micro["hand_jitter_m"] * np.stack([smooth_noise(self.rng, self.t, 0.8) for _ in range(3)], -1)
+            p.wrist_target[:, side] = _blend(p.wrist_target[:, side], path + drift, e)
+        # Nobody holds the hand at exactly the same angle twice.
         if along is not None:
+            along = np.asarray(along, dtype=np.float64) + self.rng.normal(0.0, 0.1, 3)
             p.hand_dir[:, side] = _blend(p.hand_dir[:, side], np.broadcast_to(along, p.hand_dir[:, side].shape), e)
         if palm is not None:
+            palm = np.asarray(palm, dtype=np.float64) + self.rng.normal(0.0, 0.1, 3)
             p.palm_normal[:, side] = _blend(p.palm_normal[:, side], np.broadcast_to(palm, p.palm_normal[:, side].shape), e)
         if fingers is not None:
             p.fingers[:, side] = _blend(p.fingers[:, side], np.broadcast_to(fingers, p.fingers[:, side].shape), e)
@@ -120,6 +125,14 @@ class _Take:
         """Add a head rotation (radians) blended in by ``env``."""
         e = self.env if env is None else env
         self.pose.head_rpy += e[:, None] * np.array([roll, pitch, yaw])
+
+    def lean(self, pitch: float = 0.0, roll: float = 0.0, yaw: float = 0.0) -> None:
+        """The trunk joins in: add a spine rotation (radians) blended in by the main envelope."""
+        self.pose.spine_rpy += self.env[:, None] * np.array([roll, pitch, yaw])
+
+    def shrug(self, side: int, angle: float) -> None:
+        """Raise one shoulder girdle (a raised arm lifts the clavicle)."""
+        self.pose.clavicle[:, side] += self.env * angle
 
     def head_point(self, point: np.ndarray) -> np.ndarray:
         """(T, 3) chest-frame position of a head-frame point (1.75 m head units), after head motion."""
@@ -177,6 +190,9 @@ def _wave(k: _Take) -> None:
               swivel=k.rng.uniform(0.9, 1.3), via=k.arm * np.array([0.15, m * 0.1, 0.0]))
     k.release_other_arm()
     k.add_head(yaw=-m * k.rng.uniform(0.0, 0.08))
+    k.lean(roll=m * k.rng.uniform(0.0, 0.05), yaw=-m * k.rng.uniform(0.0, 0.06))
+    k.pose.spine_rpy[:, 0] += 0.012 * amp * m * osc          # the trunk rocks a little with each swing
+    k.shrug(k.side, k.rng.uniform(0.05, 0.2))
 
 
 def _come_durations(p: Participant, rng, tempo):
@@ -226,7 +242,7 @@ def _stop_durations(p: Participant, rng, tempo):
 def _stop(k: _Take) -> None:
     m, amp = k.m, k.amplitude
     height = {"chest": -0.05, "face": 0.35, "low": -0.3}[k.style["stop"]] + float(k.rng.normal(0, 0.05))
-    reach = float(np.clip(0.8 + 0.15 * (amp - 1.0) + k.rng.normal(0, 0.04), 0.65, 0.95))
+    reach = float(np.clip(0.88 + 0.15 * (amp - 1.0) + k.rng.normal(0, 0.04), 0.72, 0.97))
     direction = _unit([0.95, -m * 0.15 + k.rng.normal(0, 0.05), height])
     push = bump(ramp(k.t, k.timing.stroke, k.timing.hold))[:, None]
     target = k.from_shoulder(k.side, reach * direction) + k.arm * push * np.array([0.04, 0.0, 0.0])
@@ -236,6 +252,7 @@ def _stop(k: _Take) -> None:
               fingers=fingers, swivel=k.rng.uniform(0.1, 0.4))
     k.release_other_arm()
     k.add_head(pitch=-k.rng.uniform(0.0, 0.05))
+    k.lean(pitch=k.rng.uniform(-0.02, 0.05), yaw=-m * k.rng.uniform(0.0, 0.08))
 
 
 def _handshake_durations(p: Participant, rng, tempo):
@@ -251,6 +268,7 @@ def _handshake(k: _Take) -> None:
     k.set_arm(k.side, target=target, along=[1.0, -m * 0.1, -0.3], palm=[0.0, -m, 0.2], fingers=SHAPES["handshake"],
               swivel=k.rng.uniform(0.05, 0.3), via=k.arm * np.array([0.05, m * 0.05, 0.0]))
     k.release_other_arm()
+    k.lean(pitch=k.rng.uniform(0.0, 0.08), yaw=-m * k.rng.uniform(0.0, 0.1))
 
 
 def _thumbs_durations(p: Participant, rng, tempo):
@@ -279,6 +297,7 @@ def _phone_call(k: _Take) -> None:
     m = k.m
     k.add_head(roll=-m * k.rng.uniform(0.03, 0.12), pitch=k.rng.uniform(0.0, 0.12))
     k.pose.head_rpy[:, 1] += 0.03 * k.env * np.sin(2 * np.pi * 0.6 * k.t)  # small nods while talking
+    k.shrug(k.side, k.rng.uniform(0.0, 0.12))
     ear = face.LEFT_EAR if m > 0 else face.RIGHT_EAR
     if k.style["phone"] == "y_shape":
         point, anchor, fingers = ear + np.array([0.015, m * 0.012, 0.0]), 4, SHAPES["phone_y"]
@@ -301,6 +320,7 @@ def _scratch_head(k: _Take) -> None:
     m = k.m
     spot = k.style["scratch"]
     k.add_head(roll=m * k.rng.uniform(0.0, 0.1), pitch=k.rng.uniform(0.03, 0.15))
+    k.shrug(k.side, k.rng.uniform(0.05, 0.2))
     point, along, palm = {
         "top": (np.array([-0.01, 0.045, 0.225]), [0.1, -1.0, 0.3], [0.0, -0.3, -1.0]),
         "side": (np.array([-0.005, 0.082, 0.15]), [-0.1, 0.0, 1.0], [0.0, -1.0, -0.2]),
@@ -316,7 +336,7 @@ def _scratch_head(k: _Take) -> None:
     target = k.head_point(point + 0.012 * outward + k.jitter(0.01)) + (scratch > 0)[:, None] * rub[:, None] * np.array([1.0, 0.0, 0.0])
     fingers = SHAPES["claw"] + (SHAPES["relaxed"] - SHAPES["claw"]) * 0.7 * scratch[:, None]
     k.set_arm(k.side, target=target, along=along, palm=palm, fingers=fingers, anchor=12,
-              swivel=k.rng.uniform(0.8, 1.2), via=k.arm * np.array([0.15, m * 0.15, 0.0]))
+              swivel=k.rng.uniform(0.6, 1.0), via=k.arm * np.array([0.15, m * 0.15, 0.0]))
     k.release_other_arm()
 
 
@@ -330,11 +350,13 @@ def _salute(k: _Take) -> None:
     m = k.m
     if k.style["salute"] == "crisp":
         point = _mirror_y(face.BROW_RIGHT, m) + np.array([0.015, 0.0, 0.005])
-        along, palm, swivel = [0.45, -m * 0.85, 0.15], [0.2, 0.0, -1.0], k.rng.uniform(1.2, 1.45)
+        along, palm, swivel = [0.45, -m * 0.85, 0.15], [0.2, 0.0, -1.0], k.rng.uniform(0.95, 1.25)
     else:
         point = _mirror_y(face.TEMPLE_RIGHT, m) + np.array([0.02, 0.0, 0.0])
-        along, palm, swivel = [0.6, -m * 0.7, 0.3], [0.4, -m * 0.3, -0.8], k.rng.uniform(0.8, 1.1)
+        along, palm, swivel = [0.6, -m * 0.7, 0.3], [0.4, -m * 0.3, -0.8], k.rng.uniform(0.7, 1.0)
     k.add_head(pitch=-k.rng.uniform(0.0, 0.06))
+    k.lean(pitch=-k.rng.uniform(0.0, 0.04))
+    k.shrug(k.side, k.rng.uniform(0.05, 0.15))
     target = k.head_point(point + k.jitter(0.008))
     k.set_arm(k.side, target=target, along=along, palm=palm, fingers=SHAPES["flat"], anchor=8, swivel=swivel,
               via=k.arm * np.array([0.15, m * 0.2, 0.0]))

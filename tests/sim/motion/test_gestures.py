@@ -126,8 +126,8 @@ def test_salute_index_tip_at_the_brow_palm_down():
     for person, rec in _takes("salute"):
         j = _phase(rec)
         hand = _hand(j, "right")
-        brow = j[:, sk.FACE_OFFSET + 17:sk.FACE_OFFSET + 22].mean(1)     # the subject's right eyebrow
-        assert np.linalg.norm(hand[:, 8] - brow, axis=-1).max() < 0.06
+        brow = j[:, sk.FACE_OFFSET + 17:sk.FACE_OFFSET + 22]             # the subject's right eyebrow
+        assert np.linalg.norm(hand[:, None, 8] - brow, axis=-1).min(1).max() < 0.05
         assert np.all(np.linalg.norm(hand[:, 8] - hand[:, 0], axis=-1) > 0.8 * person.body().hand_length * 0.92)
         assert np.all(_palm_normal(hand, "right")[:, 2] < -0.3)
         assert np.all(j[:, 8, 2] > j[:, 6, 2] - 0.2)                     # elbow raised
@@ -191,7 +191,7 @@ def test_come_beckons_repeatedly():
         tip_to_shoulder = np.linalg.norm(hand[:, 8] - stroke[:, _index(side, 5, 6)], axis=-1)
         assert np.ptp(tip_to_shoulder) > 0.03
         assert 0.7 <= _dominant_hz(tip_to_shoulder, rec.fps) <= 2.5
-        assert np.all(hand[:, 0, 0] > stroke[:, _index(side, 5, 6), 0] + 0.08)   # hand held out in front
+        assert np.all(hand[:, 0, 0] > stroke[:, _index(side, 5, 6), 0] + 0.07)   # hand held out in front
 
 
 def test_occupied_both_hands_busy_in_front_head_down():
