@@ -134,7 +134,7 @@ def load_recognizer(path: str):
 
     if not Path(path).is_file():
         raise DeployError(f"--checkpoint {path}: file not found (the shipped model is {DEFAULT_CHECKPOINT}; "
-                          "train one with the recognizer's training CLI or copy it to the robot)")
+                          "train one with `python -m sg.train` or copy it to the robot)")
     return Recognizer.from_checkpoint(path)
 
 
