@@ -5,3 +5,13 @@ cd "$(dirname "$0")/.."
 python -m pip install -q -e ".[dev]"
 # trackers declares opencv-python, which would overwrite opencv-python-headless's cv2: skip its deps.
 python -m pip install -q --no-deps "trackers==2.6.1"
+# Optional: the DDS bridge and RealSense tests. The PyPI unitree-sdk2 wheel is broken on Python 3.11
+# (see README, "Real hardware"); --no-deps with cyclonedds 11 is enough for the loopback tests.
+if [ "${SG_SKIP_HARDWARE_DEPS:-0}" != "1" ]; then
+  python -m pip install -q "cyclonedds==11.0.1" "pyrealsense2==2.59.1.11053" || echo "install.sh: cyclonedds/pyrealsense2 unavailable; those tests will skip"
+  python -m pip install -q --no-deps "unitree-sdk2==1.0.1" || echo "install.sh: unitree-sdk2 unavailable; DDS tests will skip"
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = "0" ] && ! ldconfig -p | grep -q libusb-1.0.so.0; then
+    (apt-get install -y -q libusb-1.0-0 || (apt-get update -q && apt-get install -y -q libusb-1.0-0)) >/dev/null 2>&1 \
+      || echo "install.sh: no libusb; RealSense tests will skip"
+  fi
+fi
