@@ -94,7 +94,7 @@ class _Take:
             target = np.broadcast_to(np.asarray(target, dtype=np.float64), p.wrist_target[:, side].shape)
             path = target + (0.0 if via is None else bump(e)[:, None] * np.asarray(via))
             # A held hand is never perfectly still: slow drift of a few millimetres.
-            drift = self.participant.micro["hand_jitter_m"] * np.stack([smooth_noise(self.rng, self.t, 0.8) for _ in range(3)], -1)
+            drift = 0.5 * self.participant.micro["hand_jitter_m"] * np.stack([smooth_noise(self.rng, self.t, 0.8) for _ in range(3)], -1)
             p.wrist_target[:, side] = _blend(p.wrist_target[:, side], path + drift, e)
         # Nobody holds the hand at exactly the same angle twice.
         if along is not None:
