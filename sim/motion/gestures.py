@@ -240,19 +240,23 @@ def _stop_durations(p: Participant, rng, tempo):
 
 
 def _stop(k: _Take) -> None:
-    m, amp = k.m, k.amplitude
+    amp = k.amplitude
     height = {"chest": -0.05, "face": 0.35, "low": -0.3}[k.style["stop"]] + float(k.rng.normal(0, 0.05))
     reach = float(np.clip(0.88 + 0.15 * (amp - 1.0) + k.rng.normal(0, 0.04), 0.72, 0.97))
-    direction = _unit([0.95, -m * 0.15 + k.rng.normal(0, 0.05), height])
     push = bump(ramp(k.t, k.timing.stroke, k.timing.hold))[:, None]
-    target = k.from_shoulder(k.side, reach * direction) + k.arm * push * np.array([0.04, 0.0, 0.0])
     spread = float(k.rng.uniform(0.0, 0.5))
     fingers = SHAPES["open"] * (1 - spread) + SHAPES["spread"] * spread
-    k.set_arm(k.side, target=target, along=[-0.1 + k.rng.normal(0, 0.08), -m * 0.05, 1.0], palm=[1.0, 0.0, 0.0],
-              fingers=fingers, swivel=k.rng.uniform(0.1, 0.4))
-    k.release_other_arm()
+    both = k.style["stop_hands"] == 2     # some people hold up both palms
+    for side in ((LEFT, RIGHT) if both else (k.side,)):
+        m = SIDE_SIGN[side]
+        direction = _unit([0.95, -m * (0.25 if both else 0.15) + k.rng.normal(0, 0.05), height])
+        target = k.from_shoulder(side, reach * direction) + k.arm * push * np.array([0.04, 0.0, 0.0])
+        k.set_arm(side, target=target, along=[-0.1 + k.rng.normal(0, 0.08), -m * 0.05, 1.0], palm=[1.0, 0.0, 0.0],
+                  fingers=fingers, swivel=k.rng.uniform(0.1, 0.4))
+    if not both:
+        k.release_other_arm()
     k.add_head(pitch=-k.rng.uniform(0.0, 0.05))
-    k.lean(pitch=k.rng.uniform(-0.02, 0.05), yaw=-m * k.rng.uniform(0.0, 0.08))
+    k.lean(pitch=k.rng.uniform(-0.02, 0.05), yaw=0.0 if both else -k.m * k.rng.uniform(0.0, 0.08))
 
 
 def _handshake_durations(p: Participant, rng, tempo):

@@ -118,6 +118,10 @@ class Participant:
             "trousers": _colour(_TROUSERS[rng.integers(len(_TROUSERS))], rng),
             "hair": _colour(_HAIR[rng.integers(len(_HAIR))], rng),
         }
+        # Later additions draw last, so that earlier traits of every participant stay as they were.
+        if rng.random() < 0.2:
+            posture["rest_arms"] = "arms_crossed"
+        style["stop_hands"] = 2 if rng.random() < 0.2 else 1
         return cls(
             participant_id=participant_id, pool=pool, seed=int(seed), stature_m=stature,
             handedness=handedness or drawn_hand,

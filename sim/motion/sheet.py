@@ -2,7 +2,9 @@
 
 Each cell shows one take: the upper body seen from the front (as the robot sees it, the
 participant's left on the image right) with a ghost of the frame a quarter stroke later, the
-wrist paths over the whole take, and a side view (participant facing right).
+wrist paths over the whole take, and a side view (participant facing right). The top-right
+corner of each view magnifies the hand that moves most (thumb orange, index green, middle
+yellow-brown, ring purple, little finger dark blue).
 """
 
 from __future__ import annotations
@@ -61,6 +63,24 @@ def _draw_pose(canvas: np.ndarray, joints: np.ndarray, view: str, top: float, gh
             cv2.circle(canvas, (int(round(px[k, 0])), int(round(px[k, 1]))), 1, (120, 120, 120), -1, cv2.LINE_AA)
 
 
+def _draw_hand_inset(canvas: np.ndarray, joints: np.ndarray, frame: int, view: str, size: int = 76) -> None:
+    """Magnify the hand that moves most, in the corner of the view, so finger shapes can be judged."""
+    travel = [np.ptp(joints[:, w], axis=0).sum() for w in (sk.LEFT_WRIST, sk.RIGHT_WRIST)]
+    offset = sk.LEFT_HAND_OFFSET if travel[0] > travel[1] else sk.RIGHT_HAND_OFFSET
+    hand = joints[frame, offset:offset + 21]
+    horizontal = hand[:, 1] if view == "front" else hand[:, 0]
+    scale = size / 0.26
+    u = size / 2 + (horizontal - horizontal.mean()) * scale
+    v = size / 2 - (hand[:, 2] - hand[:, 2].mean()) * scale
+    x0, y0 = canvas.shape[1] - size - 2, 2
+    cv2.rectangle(canvas, (x0, y0), (x0 + size, y0 + size), (215, 215, 215), 1)
+    for j, parent in enumerate(sk.HAND21_PARENTS):
+        if parent >= 0:
+            a = (int(round(x0 + u[parent])), int(round(y0 + v[parent])))
+            b = (int(round(x0 + u[j])), int(round(y0 + v[j])))
+            cv2.line(canvas, a, b, _FINGER_COLOURS[(j - 1) // 4], 1, cv2.LINE_AA)
+
+
 def draw_take(rec: Recording) -> np.ndarray:
     """One cell (VIEW_H, 2 * VIEW_W, 3) BGR: front view with wrist paths and ghost, then side view."""
     joints = rec.joints.astype(np.float64)
@@ -76,6 +96,7 @@ def draw_take(rec: Recording) -> np.ndarray:
             cv2.polylines(canvas, [path], False, tuple(int(200 + 0.25 * (c - 200)) for c in colour), 1, cv2.LINE_AA)
         _draw_pose(canvas, joints[ghost], view, top, ghost=True)
         _draw_pose(canvas, joints[key], view, top)
+        _draw_hand_inset(canvas, joints, key, view)
         cv2.putText(canvas, view, (4, VIEW_H - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (150, 150, 150), 1, cv2.LINE_AA)
     cv2.line(cell, (VIEW_W, 0), (VIEW_W, VIEW_H), (225, 225, 225), 1)
     return cell

@@ -32,6 +32,10 @@ def rest_arm(body: Body, habit: str, side: int) -> tuple[np.ndarray, np.ndarray,
     if habit == "clasp_back":
         return (np.array([-0.075 * h, m * 0.03 * h, -(body.lumbar + body.thorax + body.upper_trunk) + 0.02 * h]),
                 np.array([-0.2, -m * 0.5, -0.8]), np.array([0.5, -m * 0.8, 0.0]), 0.0)
+    if habit == "arms_crossed":   # forearms folded across the lower chest, the right one in front
+        front = 0.02 * h if side == RIGHT else 0.0
+        return (np.array([0.08 * h + front, -m * 0.072 * h, -0.165 * h + 0.5 * front]),
+                np.array([0.15, -m, 0.15]), np.array([-0.8, 0.0, 0.3]), 0.3)
     shoulder = body.shoulder_in_chest(side)
     return (shoulder + np.array([0.035 * h, m * 0.028 * h, -0.955 * body.arm_length]),
             np.array([0.1, 0.0, -1.0]), np.array([-0.3, -m, 0.0]), 1.0)
