@@ -19,7 +19,7 @@ import numpy as np
 
 from sg import skeleton as sk
 from sim.motion import face
-from sim.motion.hand import NUM_FINGER_ANGLES, SHAPES, hand_points
+from sim.motion.hand import SHAPES, hand_points
 
 LEFT, RIGHT = 0, 1
 SIDE_SIGN = (1.0, -1.0)  # +y is the subject's left

@@ -202,10 +202,17 @@ def walk_in(participant: Participant, distance_m: float, take: int = 0, *, fps: 
     pose.pelvis_pos[:, 1] += walking * 0.015 * np.sin(phase)
     pose.pelvis_rpy[:, 2] += walking * 0.06 * np.sin(phase)
     pose.spine_rpy[:, 2] -= walking * 0.09 * np.sin(phase)
+    # Arms hang and swing opposite to the legs while walking, whatever the standing habit.
+    arms = ramp(t, start - 0.2, start + 0.4) * (1.0 - ramp(t, start + walk_s, start + walk_s + 0.8))
     for side in (LEFT, RIGHT):
+        hang, along, palm, _ = rest_arm(body, "hang", side)
         swing = walking * 0.09 * body.stature / 1.75 * np.sin(phase + (0.0 if side == LEFT else np.pi))
+        w = arms[:, None]
+        pose.wrist_target[:, side] = (1.0 - w) * pose.wrist_target[:, side] + w * hang
         pose.wrist_target[:, side, 0] += swing
-        pose.hand_follow[:, side] = np.maximum(pose.hand_follow[:, side], walking)
+        pose.hand_dir[:, side] = (1.0 - w) * pose.hand_dir[:, side] + w * along
+        pose.palm_normal[:, side] = (1.0 - w) * pose.palm_normal[:, side] + w * palm
+        pose.hand_follow[:, side] = np.maximum(pose.hand_follow[:, side], arms)
     yaw = turn_rad * ramp(t, start + walk_s, start + walk_s + max(turn_s, 1e-3)) if turn_rad else np.zeros_like(t)
     pose.pelvis_rpy[:, 2] += yaw
     stance = body.hip_half + 0.01 + participant.posture["stance_extra"]
