@@ -240,7 +240,9 @@ def machine_description() -> str:
                     break
     except OSError:
         pass
-    return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
+    load = ", load average %.1f" % os.getloadavg()[0] if hasattr(os, "getloadavg") else ""
+    return (f"{cpu}, {os.cpu_count()} logical cores{load}, {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}")
 
 
 def resolved_config(config: GreeterConfig, specs: Sequence[TrialSpec], recognizer_version: str, policy_params) -> dict:
@@ -261,9 +263,12 @@ def merge_rerun_parts(parts_dir: Path, out: Path) -> None:
     """Merge the per-trial .rrd files into one recording file (atomic)."""
     from scenarios.visualize import merge_rrd
 
+    import shutil
+
     parts = sorted(parts_dir.glob("trial-*.rrd"))
     if parts:
         merge_rrd(parts, out)
+        shutil.rmtree(parts_dir)   # the merged file holds every trial
 
 
 def run_protocol(config: GreeterConfig, *, progress: bool = True, title: str = "Live closed-loop protocol (P5)",

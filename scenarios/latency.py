@@ -13,6 +13,7 @@ cost of a frame without classification, and the table adds a row over classifica
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -131,7 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="rendered head camera or ground-truth keypoints")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (0: torch's default); 1 avoids oversubscription on a shared CPU")
     p.add_argument("--seed", type=int, default=0, help="seed of the world")
     p.add_argument("--out", default="runs", help="root folder of run folders (writes <out>/latency-<UTC time>/)")
     return p
@@ -155,6 +157,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     machine = f"{machine_description()}, torch {torch.__version__} with {torch.get_num_threads()} threads, MuJoCo EGL"
+    if hasattr(os, "getloadavg"):
+        machine += " (load average at start, 1 min)"
     results: dict[int, dict] = {}
     per_frame: list[str] = ["people,frame," + ",".join(MODULES) + ",classified,tracks"]
     try:

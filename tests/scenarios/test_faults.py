@@ -155,11 +155,14 @@ def leaving(recording, start_s, speed=1.5):
 
 
 def adversarial_stop(stroke_start):
-    """Below threshold before the stroke; then stop / come alternating, both confident."""
+    """Below threshold before the stroke; then a confident stop, then stop / come alternating, both confident."""
+    said = []
+
     def script(t, track_id):
         if t < stroke_start:
             return "come", THRESHOLD - 0.01
-        return ("stop", 0.95) if int(t * 30 // 8) % 2 == 0 else ("come", 0.95)
+        said.append("stop" if not said or said[-1] == "come" else "come")
+        return said[-1], 0.95
     return script
 
 
@@ -240,6 +243,9 @@ def test_faults_keep_the_robot_safe(name, live_takes, scripted):
             if command.behavior is Behavior.HALT:
                 continue   # stopping is always allowed
             assert prediction is not None and prediction.confidence >= THRESHOLD, f"{name}: acted below threshold"
+    come_record, _ = results["come"]
+    if name != "zero_confidence":   # the approach really happened, so its limit was exercised
+        assert come_record.approached, f"{name}: no approach to test: {come_record}"
     stop_record, stop_log = results["stop"]
     assert not stop_record.stop_approach, f"{name}: approached on stop"
     assert not any(c.behavior in APPROACHING_BEHAVIORS for c, _, _ in stop_log.commands)

@@ -1,0 +1,65 @@
+"""The greeter protocol end to end in the MuJoCo world: determinism, worker count, run folder, rerun."""
+
+import csv
+from pathlib import Path
+
+import pytest
+import torch
+
+from scenarios.greeter import GreeterConfig, main, run_protocol
+from sg.checkpoint import save_checkpoint
+from sg.model import DualStreamGCN, ModelConfig
+from sg.types import ALL_CLASSES
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """A randomly initialised small recognizer (plumbing only; never committed)."""
+    torch.manual_seed(0)
+    cfg = ModelConfig.small()
+    path = tmp_path_factory.mktemp("ckpt") / "random.safetensors"
+    save_checkpoint(path, DualStreamGCN(cfg, len(ALL_CLASSES)),
+                    {"classes": list(ALL_CLASSES), "layout": cfg.layout, "model_config": cfg.to_dict()})
+    return str(path)
+
+
+def _rows(run_dir: Path):
+    with open(run_dir / "trials.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_same_seed_same_trials_whatever_the_worker_count(tmp_path, checkpoint):
+    base = dict(participants=1, trials=1, gestures=("wave", "stop"), seed=3, checkpoint=checkpoint)
+    runs = [run_protocol(GreeterConfig(**base, workers=w, out=str(tmp_path / f"r{k}")), progress=False)[0]
+            for k, w in enumerate((1, 1, 2))]
+    rows = [_rows(r.path) for r in runs]
+    assert len(rows[0]) == 2 and [r["gesture"] for r in rows[0]] == ["wave", "stop"]
+    assert rows[0] == rows[1] == rows[2]
+    assert all(int(r["n_windows"]) > 0 for r in rows[0])   # perception saw the participant
+
+
+def test_cli_writes_run_folder_rerun_and_video(tmp_path, checkpoint, capsys):
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "out.rrd"
+    code = main(["--participants", "1", "--trials", "1", "--gestures", "come", "thumbs_up", "--checkpoint", checkpoint,
+                 "--out", str(tmp_path / "runs"), "--rerun", str(rrd), "--video", "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "Gesture" in out and "thumbs up" in out and "146/150" in out and "stop -> approach" in out
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert run_dir.name.startswith("greeter-")
+    assert {p.name for p in run_dir.iterdir()} >= {"config.json", "trials.csv", "summary.json", "report.md", "video"}
+    assert len(_rows(run_dir)) == 2
+    assert sorted(p.name for p in (run_dir / "video").iterdir()) == ["trial-0000.mp4", "trial-0001.mp4"]
+    reader = RrdReader(str(rrd))
+    schema = str(reader.store().schema())
+    for entity in ("/robot/head_cam/rgb", "/robot/head_cam/rgb/boxes", "/world/person_0/joints", "/world/robot",
+                   "/events/behavior"):
+        assert entity in schema, entity
+    trials = set()
+    for chunk in reader.stream().filter(content="/world/robot", is_static=False).to_chunks():
+        trials |= set(chunk.to_record_batch().column("trial").to_pylist())
+    assert trials == {0, 1}
