@@ -80,7 +80,15 @@ def _separability(args: argparse.Namespace) -> int:
 
     config = SeparabilityConfig(pool=args.pool, takes=args.takes, noise_px=args.noise_px, seed=args.seed,
                                 classes=tuple(args.gestures))
-    print(report(run(config, progress=not args.quiet)))
+    text = report(run(config, progress=not args.quiet))
+    print(text)
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+        with os.fdopen(fd, "w") as handle:
+            handle.write(text + "\n")
+        os.replace(tmp, out)
     return 0
 
 
@@ -117,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     sep.add_argument("--noise-px", type=float, default=2.0, help="std of Gaussian keypoint noise, pixels (default 2)")
     sep.add_argument("--seed", type=int, default=0, help="seed of camera placement and noise (default 0)")
     sep.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated classes (default: all 10)")
+    sep.add_argument("--out", default=None, help="also write the Markdown report to this file")
     sep.add_argument("--quiet", action="store_true", help="no progress bar")
     sep.set_defaults(func=_separability)
     return parser
