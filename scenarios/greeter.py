@@ -9,6 +9,7 @@ one CSV row per trial, a summary JSON and a Markdown report with the paper's num
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing as mp
 import os
 import platform
@@ -349,8 +350,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(format_table5(summary))
-    cfg = run.path / "config.json"
-    print(f"run folder: {run.path}  (config {cfg.name}, trials.csv, summary.json, report.md)")
+    resolved = json.loads((run.path / "config.json").read_text())
+    print(f"wall time: {resolved['wall_time_s']:.1f} s for {summary['trials']} trials with {config.workers} worker(s) "
+          f"on {resolved['machine']}")
+    print(f"run folder: {run.path}  (config.json, trials.csv, summary.json, report.md)")
     if config.rerun:
         print(f"rerun recording: {config.rerun}")
     return 0

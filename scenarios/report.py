@@ -181,7 +181,8 @@ def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop 
         format_table5(summary, markdown=True),
     ]
     if "wall_time_s" in config:
-        lines += [f"Wall time: {config['wall_time_s']:.1f} s with {config.get('workers', 1)} worker(s).", ""]
+        lines += [f"Wall time: {config['wall_time_s']:.1f} s with {config.get('workers', 1)} worker(s) on "
+                  f"{config.get('machine', 'an unnamed machine')}.", ""]
     return "\n".join(lines)
 
 
