@@ -354,7 +354,7 @@ def _salute(k: _Take) -> None:
     m = k.m
     if k.style["salute"] == "crisp":
         point = _mirror_y(face.BROW_RIGHT, m) + np.array([0.015, 0.0, 0.005])
-        along, palm, swivel = [0.45, -m * 0.85, 0.15], [0.2, 0.0, -1.0], k.rng.uniform(0.95, 1.25)
+        along, palm, swivel = [0.35, -m * 0.75, 0.5], [0.15, -m * 0.35, -1.0], k.rng.uniform(0.7, 1.0)
     else:
         point = _mirror_y(face.TEMPLE_RIGHT, m) + np.array([0.02, 0.0, 0.0])
         along, palm, swivel = [0.6, -m * 0.7, 0.3], [0.4, -m * 0.3, -0.8], k.rng.uniform(0.7, 1.0)
