@@ -118,3 +118,20 @@ def test_config_is_validated():
         TrackerConfig(cmc_method="magic")
     with pytest.raises(ValueError, match="frame_rate"):
         TrackerConfig(frame_rate=0)
+
+
+def test_a_person_scored_low_by_the_detector_is_still_tracked():
+    """YOLO scores a person seen from the side around 0.5; they must still become a track."""
+    tracker = BotSortTracker()
+    ids = [t.track_id for i in range(5) for t in tracker.update(_dets([200, 80, 300, 460], score=0.5), _frame(i))]
+    assert set(ids) == {0} and len(ids) == 5
+
+
+def test_a_box_that_flickers_for_one_frame_never_becomes_a_track():
+    tracker = BotSortTracker()
+    person = [200, 80, 300, 460]
+    seen = set()
+    for i in range(30):
+        boxes = [person] + ([[20 + 17 * i, 50, 120 + 17 * i, 300]] if i % 3 == 1 else [])
+        seen |= {t.track_id for t in tracker.update(_dets(*boxes, score=0.5), _frame(i))}
+    assert seen == {0}
