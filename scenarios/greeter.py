@@ -15,15 +15,17 @@ import os
 import platform
 import sys
 import time
+import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from scenarios.metrics import TrialRecord
-from scenarios.report import RunFolder, format_table5
-from scenarios.trial import CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, load_recognizer, make_closed_loop
+from scenarios.metrics import TrialRecord, score_trial
+from scenarios.report import RunFolder, atomic_write_text, format_table5
+from scenarios.trial import (CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, load_recognizer, make_closed_loop,
+                             stroke_span)
 from sg.types import ALL_CLASSES
 
 DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
@@ -184,9 +186,22 @@ def _observers(config: GreeterConfig, run_dir: Path, spec: TrialSpec, loop: Clos
     return observers
 
 
+def failed_trial(spec: TrialSpec, error: str, sensing: str) -> TrialRecord:
+    """The record of a trial that raised: a failure with its error, nothing observed."""
+    return score_trial(trial=spec.index, participant=spec.participant, gesture=spec.gesture, take=spec.take,
+                       distance_m=float("nan") if spec.distance_m is None else spec.distance_m, facing=spec.facing,
+                       stroke=stroke_span(spec.recording), windows=[], actions=[], first_action_completed=False,
+                       min_distance_m=float("nan"), contacts=0, dropped_frames=0, duration_s=0.0, sensing=sensing,
+                       error=error)
+
+
 def _run_in_worker(spec: TrialSpec) -> TrialRecord:
     assert _LOOP is not None and _CONFIG is not None and _RUN_DIR is not None, "worker not initialised"
-    return _LOOP.run(spec, _CONFIG.trial, _observers(_CONFIG, _RUN_DIR, spec, _LOOP))
+    try:
+        return _LOOP.run(spec, _CONFIG.trial, _observers(_CONFIG, _RUN_DIR, spec, _LOOP))
+    except Exception as e:  # one broken trial (e.g. a physics warning) must not end a 150-trial run
+        atomic_write_text(_RUN_DIR / "errors" / f"trial-{spec.index:04d}.txt", traceback.format_exc())
+        return failed_trial(spec, f"{type(e).__name__}: {e}", _CONFIG.sensing)
 
 
 def run_trials(config: GreeterConfig, specs: Sequence[TrialSpec], run: RunFolder, *, progress: bool = True,
@@ -354,6 +369,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"wall time: {resolved['wall_time_s']:.1f} s for {summary['trials']} trials with {config.workers} worker(s) "
           f"on {resolved['machine']}")
     print(f"run folder: {run.path}  (config.json, trials.csv, summary.json, report.md)")
+    if summary["errors"]:
+        print(f"warning: {summary['errors']} trial(s) raised and count as failures; tracebacks in {run.path / 'errors'}",
+              file=sys.stderr)
     if config.rerun:
         print(f"rerun recording: {config.rerun}")
     return 0

@@ -28,7 +28,7 @@ class TrialConfig:
     """Timing and placement of a trial (PROTOCOLS.md P5)."""
 
     distance_range_m: tuple[float, float] = (2.0, 2.5)  # participant placement, robot base to person
-    decision_timeout_s: float = 2.0   # after the stroke ends, how long to wait for a first action
+    decision_timeout_s: float = 1.5   # after the stroke ends, how long to wait for a first action
     action_timeout_s: float = 12.0    # after the first action, how long it may take to finish
     settle_s: float = 0.2             # observe a little after the behaviour finished
     max_duration_s: float = 30.0      # hard limit of one trial, sim seconds

@@ -3,7 +3,10 @@
 import numpy as np
 import pytest
 
-from scenarios.greeter import GreeterConfig, ProtocolError, build_parser, main, recording_specs, trial_seed
+from scenarios.greeter import (GreeterConfig, ProtocolError, build_parser, failed_trial, main, recording_specs,
+                               trial_seed)
+from scenarios.metrics import summarize
+from scenarios.trial import TrialSpec
 from sim.motion.recording import Recording, save_recording
 
 
@@ -68,3 +71,12 @@ def test_unlabeled_recording_is_rejected_by_name(tmp_path):
 def test_trial_seeds_are_distinct_and_stable():
     seeds = [trial_seed(0, i) for i in range(150)]
     assert len(set(seeds)) == 150 and seeds == [trial_seed(0, i) for i in range(150)]
+
+
+def test_a_trial_that_raised_is_a_failure_with_its_error():
+    spec = TrialSpec(index=7, participant="live03", gesture="come", take=2, recording=_rec("come", "live03"), seed=1)
+    r = failed_trial(spec, "WorldPhysicsError: MuJoCo warning", "rendered")
+    assert (r.trial, r.gesture, r.take, r.success, r.recognized, r.first_action) == (7, "come", 2, False, "", "")
+    assert r.error.startswith("WorldPhysicsError") and not r.closer_than_social
+    s = summarize([r])
+    assert s["errors"] == 1 and s["groups"]["overall"]["success"] == 0
