@@ -16,6 +16,7 @@ import platform
 import sys
 import time
 import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -229,10 +230,12 @@ def run_trials(config: GreeterConfig, specs: Sequence[TrialSpec], run: RunFolder
             finally:
                 _close_worker()
         else:
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(config.workers, initializer=_init_worker, initargs=(config, run.path, 1)) as pool:
-                for record in pool.imap_unordered(_run_in_worker, specs, chunksize=1):
-                    done(record)
+            # spawn: no EGL context or torch thread pool is inherited; a dead worker raises
+            # BrokenProcessPool here instead of hanging, and the finished trials stay on disk.
+            with ProcessPoolExecutor(config.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                     initargs=(config, run.path, 1)) as pool:
+                for future in as_completed([pool.submit(_run_in_worker, spec) for spec in specs]):
+                    done(future.result())
     finally:
         bar.close()
     return sorted(records, key=lambda r: r.trial)
