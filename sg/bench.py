@@ -100,3 +100,224 @@ def synthetic_dataset(num_classes: int = 5, subjects: int = 4, clips_per_class: 
     cat["body"][..., 2] = np.clip(cat["body"][..., 2], 0, 1)
     return WindowDataset(cat["body"], cat["hands"], cat["face"], cat["label"], cat["subject"], cat["clip"], classes,
                          image_size, {"source": "sg.bench.synthetic_dataset", "seed": seed})
+
+
+def _timeit(fn, repeats: int, warmup: int = 5) -> dict:
+    """Median / p95 wall milliseconds of ``fn()``."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1000.0)
+    a = np.asarray(times)
+    return {"median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)), "repeats": repeats}
+
+
+def _inputs(n: int, layout: BodyHandLayout, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(n, 16, layout.body.num_joints, 9, generator=g),
+            torch.randn(n, 16, layout.hands.num_joints, 9, generator=g), torch.rand(n, 16, 3, generator=g))
+
+
+def export_onnx(model, path: str | os.PathLike) -> Path:
+    """Export the model to ONNX (dynamic batch) with inputs body, hands, face."""
+    import warnings
+
+    layout = model.layout
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model.eval(), _inputs(1, layout), str(path), dynamo=False, opset_version=17,
+                          input_names=["body", "hands", "face"], output_names=["fused", "body_logits", "hand_logits"],
+                          dynamic_axes={k: {0: "n"} for k in ("body", "hands", "face", "fused", "body_logits", "hand_logits")})
+    return Path(path)
+
+
+def bench_inference(repeats: int = 50, batches: tuple[int, ...] = (1, 3), with_compile: bool = True,
+                    threads: int = 2) -> list[dict]:
+    """Latency of the paper model per backend and batch size (model forward only; plus the full predict)."""
+    from sg.model import DualStreamGCN, ModelConfig
+    from sg.recognizer import Recognizer
+    from sg.types import Window
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    model = DualStreamGCN(ModelConfig.paper(), 10).eval()
+    layout = model.layout
+    rows: list[dict] = []
+
+    def add(backend: str, fn_for_batch) -> None:
+        for n in batches:
+            try:
+                fn = fn_for_batch(n)
+                rows.append({"backend": backend, "batch": n} | _timeit(fn, repeats))
+            except Exception as exc:  # a backend that fails here is reported, not fatal
+                rows.append({"backend": backend, "batch": n, "error": f"{type(exc).__name__}: {exc}"[:200]})
+
+    def eager(n):
+        x = _inputs(n, layout)
+        return lambda: _infer(model, x)
+
+    def eager_bf16(n):
+        x = _inputs(n, layout)
+
+        def run():
+            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+                model(*x)
+        return run
+
+    scripted = {}
+
+    def torchscript(n):
+        if "m" not in scripted:
+            with torch.no_grad():
+                scripted["m"] = torch.jit.freeze(torch.jit.trace(model, _inputs(3, layout), check_trace=False))
+        x = _inputs(n, layout)
+        return lambda: _infer(scripted["m"], x)
+
+    add("eager fp32", eager)
+    add("eager bf16 autocast", eager_bf16)
+    add("torchscript (trace+freeze) fp32", torchscript)
+    if with_compile:
+        compiled = {}
+
+        def comp(n):
+            if "m" not in compiled:
+                compiled["m"] = torch.compile(model, dynamic=False)
+            x = _inputs(n, layout)
+            return lambda: _infer(compiled["m"], x)
+        add("torch.compile fp32", comp)
+    try:
+        import onnxruntime as ort
+
+        tmp = Path(tempfile.mkdtemp()) / "model.onnx"
+        export_onnx(model, tmp)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = threads
+        sess = ort.InferenceSession(str(tmp), so, providers=["CPUExecutionProvider"])
+
+        def onnx(n):
+            x = {k: v.numpy() for k, v in zip(("body", "hands", "face"), _inputs(n, layout))}
+            return lambda: sess.run(None, x)
+        add("onnxruntime fp32", onnx)
+    except ImportError:
+        rows.append({"backend": "onnxruntime fp32", "error": "onnxruntime not installed (pip install onnxruntime)"})
+    rec = Recognizer(model, tuple(f"c{k}" for k in range(10)))
+    rng = np.random.default_rng(0)
+
+    def full(n):
+        ws = [Window(i, np.concatenate([rng.uniform(100, 500, (16, 11, 2)), rng.uniform(0, 1, (16, 11, 1))], -1),
+                     np.concatenate([rng.uniform(100, 500, (16, 42, 2)), rng.uniform(0, 1, (16, 42, 1))], -1),
+                     np.zeros((16, 3)), 0.0) for i in range(n)]
+        return lambda: rec.predict(ws)
+    add("Recognizer.predict (features + eager fp32 + u)", full)
+    return rows
+
+
+def _infer(model, x) -> None:
+    with torch.inference_mode():
+        model(*x)
+
+
+def bench_training(steps: int = 6, batch_size: int = 64, precisions: tuple[str, ...] = ("fp32", "bf16"),
+                   threads: int = 2, mode: str = "occlusion_aug") -> list[dict]:
+    """Training throughput of the paper model on constructed windows (clean + corrupted views)."""
+    from sg.losses import total_loss
+    from sg.model import DualStreamGCN, ModelConfig
+    from sg.train import Prepared, TrainConfig, bf16_supported, training_views
+
+    torch.set_num_threads(threads)
+    ds = synthetic_dataset(num_classes=7, subjects=2, clips_per_class=4, frames=64, seed=0,
+                           classes=tuple(f"c{k}" for k in range(7)))
+    cfg = TrainConfig(mode=mode)
+    data = Prepared(ds, cfg.features)
+    rows = []
+    for prec in precisions:
+        if prec == "bf16" and not bf16_supported():
+            rows.append({"precision": prec, "error": "CPU has no AMX / AVX512-BF16"})
+            continue
+        torch.manual_seed(0)
+        model = DualStreamGCN(cfg.model, len(ds.classes)).train()
+        opt = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9, weight_decay=1e-4)
+        gen = torch.Generator().manual_seed(0)
+        with_occ = mode != "standard"
+
+        def step(i: int) -> None:
+            idx = torch.arange(i * batch_size, (i + 1) * batch_size) % len(data)
+            feats, b = training_views(data, idx, cfg, gen, model.layout, with_occ)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=prec == "bf16"):
+                o = model(*feats)
+            clean = tuple(x[:b] for x in o)
+            occ = tuple(x[b:] for x in o) if with_occ else None
+            loss, _ = total_loss(mode, clean, occ, data.label[idx], 0, cfg.loss)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        step(0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        for i in range(1, steps + 1):
+            step(i)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        w = steps * batch_size
+        rows.append({"precision": prec, "mode": mode, "batch": batch_size, "steps": steps,
+                     "windows_per_s": w / wall, "cpu_s_per_window": cpu / w,
+                     "epoch_7k_s": 7055 / (w / wall)})
+    return rows
+
+
+def machine() -> str:
+    """A one-line description of this machine and its load."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{cpu}, {os.cpu_count()} logical CPUs, torch {torch.__version__}, load average {load:.2f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point."""
+    p = argparse.ArgumentParser(prog="python -m sg.bench",
+                                description="Recognizer latency (per backend, 1 and 3 tracks) and training throughput.")
+    p.add_argument("--repeats", type=int, default=50, help="timed forward passes per latency row (default 50)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads for torch and onnxruntime (default 2)")
+    p.add_argument("--train-steps", type=int, default=6, help="timed training steps per precision (default 6)")
+    p.add_argument("--no-compile", action="store_true", help="skip torch.compile (its first call compiles for minutes)")
+    p.add_argument("--skip-train", action="store_true", help="latency only")
+    p.add_argument("--skip-latency", action="store_true", help="training throughput only")
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    args = p.parse_args(argv)
+    report: dict = {"machine": machine()}
+    print(f"machine: {report['machine']}")
+    if not args.skip_latency:
+        report["inference"] = bench_inference(args.repeats, with_compile=not args.no_compile, threads=args.threads)
+        print("\n| backend | batch | median ms | p95 ms |\n|---|---|---|---|")
+        for r in report["inference"]:
+            if "error" in r:
+                print(f"| {r['backend']} | {r.get('batch', '')} | failed: {r['error']} | |")
+            else:
+                print(f"| {r['backend']} | {r['batch']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} |")
+    if not args.skip_train:
+        report["training"] = bench_training(args.train_steps, threads=args.threads)
+        print("\n| precision | mode | batch | windows/s (clean + corrupted views) | CPU s per window | 7,055-window epoch, s |"
+              "\n|---|---|---|---|---|---|")
+        for r in report["training"]:
+            if "error" in r:
+                print(f"| {r['precision']} | failed: {r['error']} | | | | |")
+            else:
+                print(f"| {r['precision']} | {r['mode']} | {r['batch']} | {r['windows_per_s']:.1f} | "
+                      f"{r['cpu_s_per_window']:.4f} | {r['epoch_7k_s']:.0f} |")
+    print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -205,12 +205,14 @@ def evaluate_prepared(model: DualStreamGCN, data: Prepared, layout, features: Fe
 def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: str | os.PathLike = "runs/train",
           *, val: WindowDataset | None = None, init_model: DualStreamGCN | None = None,
           init_from: str | os.PathLike | None = None, resume: bool = True, progress: bool = True,
-          extra_metadata: dict | None = None) -> Path:
+          extra_metadata: dict | None = None, stop_after: int | None = None) -> Path:
     """Train a model and return the path of the final checkpoint.
 
     ``init_model`` (e.g. a classifier already expanded by ``sg.adapt``) or ``init_from`` (a
     checkpoint path) initialise the weights instead of the seed; their architecture wins over
-    ``config.model``. ``freeze_backbone_epochs`` trains only the heads at first.
+    ``config.model``. ``freeze_backbone_epochs`` trains only the heads at first. ``stop_after``
+    ends this call after that many epochs, leaving the resume point (returns ``last.safetensors``);
+    calling again with the same arguments continues exactly where it stopped.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -277,8 +279,8 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
         start_epoch = int(meta["epochs_done"])
 
     model.train()
-    t_train = 0.0
-    for epoch in range(start_epoch, config.epochs):
+    end_epoch = config.epochs if stop_after is None else min(config.epochs, start_epoch + max(0, stop_after))
+    for epoch in range(start_epoch, end_epoch):
         _set_head_only(model, epoch < config.freeze_backbone_epochs)
         order = torch.from_numpy(np.random.default_rng([config.seed, epoch]).permutation(n))
         gen = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
@@ -310,7 +312,6 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
             if progress:
                 bar.set_postfix(loss=f"{sums['loss'] / sums['seen']:.3f}", acc=f"{sums['correct'] / sums['seen']:.3f}")
         dt = time.perf_counter() - t0
-        t_train += dt
         row = {"epoch": epoch + 1, "loss": sums["loss"] / max(1, sums["seen"]),
                "train_acc": sums["correct"] / max(1, sums["seen"]), "seconds": dt,
                "windows_per_s": sums["seen"] / dt if dt > 0 else float("nan"),
@@ -329,6 +330,8 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
                                                               "model_config": meta["model_config"]})
         _atomic_json(out / "history.json", history)
 
+    if end_epoch < config.epochs:
+        return last
     final_meta = dict(base_meta, history=history, epochs_done=config.epochs)
     if val_data is not None:
         final_meta["val_acc"] = evaluate_prepared(model, val_data, layout, config.features, bf16=bf16)
@@ -375,6 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto: bf16 autocast when the CPU has AMX/AVX512-BF16, else fp32")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--no-resume", action="store_true", help="start over even if --out holds a resume point")
+    p.add_argument("--stop-after", type=int, default=None,
+                   help="stop after N more epochs (resume later with the same command); default: train to the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar or per-epoch lines")
     return p
 
@@ -400,13 +405,15 @@ def main(argv: list[str] | None = None) -> int:
                              precision=args.precision, threads=args.threads,
                              classes=_parse_classes(args.classes, dataset), model=model_cfg)
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
-                     progress=not args.quiet, extra_metadata={"dataset_path": str(args.data)})
+                     progress=not args.quiet, extra_metadata={"dataset_path": str(args.data)},
+                     stop_after=args.stop_after)
     except (WindowDatasetError, TrainConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     meta = read_metadata(path)
     last = meta["history"][-1] if meta.get("history") else {}
-    print(json.dumps({"checkpoint": str(path), "classes": meta["classes"], "epochs": meta["epochs_done"],
+    print(json.dumps({"checkpoint": str(path), "classes": meta["classes"], "epochs_done": meta["epochs_done"],
+                      "epochs": config.epochs,
                       "final_train_acc": last.get("train_acc"), "val_acc": meta.get("val_acc"),
                       "weights_sha256": meta["weights_sha256"][:12]}, indent=2))
     return 0
