@@ -21,6 +21,7 @@ PARK_POS = np.array([0.0, 0.0, -20.0])      # unused avatars wait below the floo
 
 # (name, keypoint a, keypoint b, radius at 1.75 m stature, appearance part). -1/-2 are virtual points.
 _MID_SHOULDER, _HEAD_CENTRE, _L_TOES, _R_TOES = -1, -2, -3, -4
+_HEAD_LIFT = np.array([0.0, 0.0, 0.02])  # head centre above the ear midpoint
 _BONES: tuple[tuple[str, int, int, float, str], ...] = (
     ("l_upper_arm", sk.LEFT_SHOULDER, sk.LEFT_ELBOW, 0.045, "shirt"),
     ("r_upper_arm", sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW, 0.045, "shirt"),
@@ -61,24 +62,39 @@ _DEFAULT_APPEARANCE = {"skin": [0.80, 0.62, 0.50], "shirt": [0.25, 0.40, 0.65], 
                        "hair": [0.15, 0.10, 0.08]}
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n,3) arrays (np.cross is slow for tiny inputs)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.sqrt(np.einsum("ij,ij->i", v, v)), 1e-9)[:, None]
+
+
 def _quat_z_to(v: np.ndarray) -> np.ndarray:
     """(n,4) quaternions rotating +z onto each row of v (n,3)."""
-    n = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+    n = _unit(v)
     q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)
-    flip = q[:, 0] < 1e-6  # v == -z
-    q[flip] = (0.0, 1.0, 0.0, 0.0)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 1e-6] = (0.0, 1.0, 0.0, 0.0)  # v == -z
+    return _unit(q)
 
 
 def _quat_from_axes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(4,) quaternion of the frame whose x and y axes are (orthonormalised) x, y."""
-    x = x / max(np.linalg.norm(x), 1e-9)
-    y = y - x * np.dot(x, y)
-    y = y / max(np.linalg.norm(y), 1e-9)
-    z = np.cross(x, y)
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.stack([x, y, z], axis=1).flatten())
-    return q
+    """(n,4) quaternions of frames whose x and y axes are the (orthonormalised) rows of x, y."""
+    x = _unit(x)
+    y = _unit(y - x * np.einsum("ij,ij->i", x, y)[:, None])
+    z = _cross(x, y)
+    r = np.stack([x, y, z], axis=2)  # columns are the axes
+    m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
+    w = np.sqrt(np.maximum(0.0, 1 + m00 + m11 + m22)) / 2
+    qx = np.sqrt(np.maximum(0.0, 1 + m00 - m11 - m22)) / 2
+    qy = np.sqrt(np.maximum(0.0, 1 - m00 + m11 - m22)) / 2
+    qz = np.sqrt(np.maximum(0.0, 1 - m00 - m11 + m22)) / 2
+    qx = np.copysign(qx, r[:, 2, 1] - r[:, 1, 2])
+    qy = np.copysign(qy, r[:, 0, 2] - r[:, 2, 0])
+    qz = np.copysign(qz, r[:, 1, 0] - r[:, 0, 1])
+    return _unit(np.stack([w, qx, qy, qz], axis=1))
 
 
 @dataclass
@@ -131,8 +147,7 @@ class AvatarShape:
 
 
 def _virtual_points(joints: np.ndarray) -> dict[int, np.ndarray]:
-    head = joints[:, [3, 4]].mean(1)
-    head = head + np.array([0.0, 0.0, 0.02])
+    head = joints[:, [3, 4]].mean(1) + _HEAD_LIFT
     return {
         _MID_SHOULDER: joints[:, [5, 6]].mean(1),
         _HEAD_CENTRE: head,
@@ -208,57 +223,59 @@ class AvatarGeoms:
 
     def pose(self, data: mujoco.MjData, kp: np.ndarray) -> None:
         """Write mocap poses from (133,3) world-frame keypoints."""
-        shape = self.shape
-        virt = {k: v[0] for k, v in _virtual_points(kp[None]).items()}
-
-        def point(k: int) -> np.ndarray:
-            return kp[k] if k >= 0 else virt[k]
-
-        n = len(self.BODY_NAMES)
-        pos = np.tile(PARK_POS, (n, 1))
-        quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        a = np.array([point(b[1]) for b in _BONES])
-        b = np.array([point(b[2]) for b in _BONES])
-        pos[: len(_BONES)] = 0.5 * (a + b)
-        quat[: len(_BONES)] = _quat_z_to(b - a)
-
-        mid_sh, mid_hip = kp[[5, 6]].mean(0), kp[[11, 12]].mean(0)
+        ext = np.vstack([kp, [kp[[5, 6]].mean(0), kp[[3, 4]].mean(0) + _HEAD_LIFT, kp[[17, 18]].mean(0),
+                              kp[[20, 21]].mean(0)]])
+        pos = np.empty((len(self.BODY_NAMES), 3))
+        quat = np.empty((len(self.BODY_NAMES), 4))
+        # Capsules: body bones and finger bones in one batch.
+        a, b = ext[_CAPSULE_A], ext[_CAPSULE_B]
+        pos[_CAPSULE_SLOTS] = 0.5 * (a + b)
+        quat[_CAPSULE_SLOTS] = _quat_z_to(b - a)
+        # Frames: torso (x forward, y left), head and hair, palms (x along the hand, y across).
+        mid_sh, mid_hip = ext[133], 0.5 * (kp[11] + kp[12])
         up = mid_sh - mid_hip
         left = kp[5] - kp[6] + kp[11] - kp[12]
-        k = self.index["torso"]
-        pos[k] = 0.5 * (mid_sh + mid_hip)
-        quat[k] = _quat_from_axes(np.cross(left, up), left)  # x forward, y left
-        head_c = virt[_HEAD_CENTRE]
-        head_left = kp[3] - kp[4]
-        fwd = kp[0] - head_c
-        fwd = fwd - head_left * np.dot(fwd, head_left) / max(np.dot(head_left, head_left), 1e-9)
-        head_q = _quat_from_axes(fwd, head_left)
-        hx, _, hz = shape.head_half
-        for name, offset in (("head", (0.0, 0.0, 0.0)), ("hair", (-0.12 * hx, 0.0, 0.22 * hz))):
-            k = self.index[name]
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, head_q)
-            pos[k] = head_c + rot.reshape(3, 3) @ np.asarray(offset)
-            quat[k] = head_q
-
-        for h, (side, off) in enumerate((("l", sk.LEFT_HAND_OFFSET), ("r", sk.RIGHT_HAND_OFFSET))):
-            hand = kp[off: off + 21]
-            k = self.index[f"{side}_palm"]
-            pos[k] = 0.5 * (hand[0] + hand[9])
-            across = hand[5] - hand[17]
-            quat[k] = _quat_from_axes(hand[9] - hand[0], across)
-            fa = np.array([hand[p] for _, p in _FINGER_BONES])
-            fb = np.array([hand[j] for j, _ in _FINGER_BONES])
-            k0 = self.index[f"{side}_finger0"]
-            pos[k0: k0 + len(_FINGER_BONES)] = 0.5 * (fa + fb)
-            quat[k0: k0 + len(_FINGER_BONES)] = _quat_z_to(fb - fa)
-            if self.phone_hand == h:
-                k = self.index["phone"]
-                normal = np.cross(hand[9] - hand[0], across)
-                normal /= max(np.linalg.norm(normal), 1e-9)
-                # Held in the palm: the phone lies on the palm side, long axis along the fingers.
-                sign = 1.0 if side == "r" else -1.0
-                pos[k] = 0.5 * (hand[0] + hand[9]) + sign * 0.025 * normal
-                quat[k] = quat[self.index[f"{side}_palm"]]
+        head_c, head_left = ext[134], kp[3] - kp[4]
+        lh, rh = kp[sk.LEFT_HAND_OFFSET: sk.LEFT_HAND_OFFSET + 21], kp[sk.RIGHT_HAND_OFFSET: sk.RIGHT_HAND_OFFSET + 21]
+        xs = np.stack([_cross(left[None], up[None])[0], kp[0] - head_c, lh[9] - lh[0], rh[9] - rh[0]])
+        ys = np.stack([left, head_left, lh[5] - lh[17], rh[5] - rh[17]])
+        fq = _quat_from_axes(xs, ys)
+        i = self.index
+        pos[i["torso"]], quat[i["torso"]] = 0.5 * (mid_sh + mid_hip), fq[0]
+        hx, _, hz = self.shape.head_half
+        head_x = _unit(xs[1:2] - ys[1:2] * (np.dot(xs[1], ys[1]) / max(np.dot(ys[1], ys[1]), 1e-9)))[0]
+        head_z = _unit(_cross(head_x[None], ys[1:2]))[0]
+        pos[i["head"]], quat[i["head"]] = head_c, fq[1]
+        pos[i["hair"]], quat[i["hair"]] = head_c - 0.12 * hx * head_x + 0.22 * hz * head_z, fq[1]
+        for h, hand, name in ((0, lh, "l_palm"), (1, rh, "r_palm")):
+            pos[i[name]], quat[i[name]] = 0.5 * (hand[0] + hand[9]), fq[2 + h]
+        k = i["phone"]
+        if self.phone_hand is None:
+            pos[k], quat[k] = PARK_POS, (1.0, 0.0, 0.0, 0.0)
+        else:
+            hand = (lh, rh)[self.phone_hand]
+            normal = _unit(_cross((hand[9] - hand[0])[None], (hand[5] - hand[17])[None]))[0]
+            # Held in the palm: the phone lies on the palm side, long axis along the fingers.
+            sign = 1.0 if self.phone_hand == 1 else -1.0
+            pos[k] = 0.5 * (hand[0] + hand[9]) + sign * 0.025 * normal
+            quat[k] = fq[2 + self.phone_hand]
         data.mocap_pos[self.mocap_ids] = pos
         data.mocap_quat[self.mocap_ids] = quat
+
+
+def _capsule_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Endpoint indices (into keypoints + 4 virtual points) and body slots of every capsule."""
+    virt = {_MID_SHOULDER: 133, _HEAD_CENTRE: 134, _L_TOES: 135, _R_TOES: 136}
+    names = AvatarGeoms.BODY_NAMES
+    a = [virt.get(bone[1], bone[1]) for bone in _BONES]
+    b = [virt.get(bone[2], bone[2]) for bone in _BONES]
+    slots = [names.index(bone[0]) for bone in _BONES]
+    for side, off in (("l", sk.LEFT_HAND_OFFSET), ("r", sk.RIGHT_HAND_OFFSET)):
+        for k, (j, p) in enumerate(_FINGER_BONES):
+            a.append(off + p)
+            b.append(off + j)
+            slots.append(names.index(f"{side}_finger{k}"))
+    return np.array(a), np.array(b), np.array(slots)
+
+
+_CAPSULE_A, _CAPSULE_B, _CAPSULE_SLOTS = _capsule_tables()

@@ -7,7 +7,8 @@ random distance (1.5-3.5 m), bearing, facing angle, lighting (indoor/outdoor, in
 jitter) and sometimes behind an occluding prop, seen by the head camera's detector and pose
 sensor, and cut into 16-frame windows (stride 8) taken only from frames inside the gesture's
 stroke phases (plus a small margin); idle recordings use every frame. No RGB is rendered: boxes
-come from a low-resolution segmentation render and visibility from ray casts. Work is spread
+come from an 80x60 segmentation render on every second frame (a missed detection zeroes that
+frame's confidences) and keypoint visibility from ray casts on every frame. Work is spread
 over processes; the output is identical for a given seed whatever the number of workers.
 """
 
@@ -53,6 +54,7 @@ class DatasetConfig:
     layout: str = "hri53"
     sensing: str = "rendered"
     seg_downscale: int = 8                         # 80x60 segmentation: boxes only decide detection
+    detect_every: int = 2                          # run the detector on every 2nd sensed frame (15 Hz)
 
 
 @dataclass(frozen=True)
@@ -140,15 +142,19 @@ def replay_task(task: Task, cfg: DatasetConfig) -> dict:
     n_frames = int(np.floor(rec.duration * world.config.fps + 1e-6))
     frame_of = np.minimum((np.arange(n_frames) / world.config.fps * rec.fps).round().astype(int), len(wanted) - 1)
     kps, faces, detected = {}, {}, {}
+    seen, sensed = False, 0
     for j in range(n_frames):
         if j > 0:
             world.step()
         if not wanted[frame_of[j]]:
             continue
-        dets = world.detector.detect(_FrameStub(world.t, world.config.width, world.config.height))
+        # A segmentation render costs ~3 ms of CPU; between detections the last decision holds.
+        if sensed % cfg.detect_every == 0:
+            world.detector.detect(_FrameStub(world.t, world.config.width, world.config.height))
+            seen = 0 in world.detector.last_boxes
+        sensed += 1
         pose = world.pose_estimator.pose_of(0)
         kp, face = pose.keypoints.copy(), pose.face.copy()
-        seen = 0 in world.detector.last_boxes and len(dets) > 0
         if not seen:  # no box, no pose: the estimator never ran on this person this frame
             kp[:, 2] = 0.0
             face[2] = 0.0
@@ -255,7 +261,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True, help="output .npz (sg-windows/1), written atomically")
     p.add_argument("--classes", default="all", choices=("all", "original"),
                    help="gestures to perform: all 10, or the original 7 (default: all)")
-    p.add_argument("--takes", type=int, default=10, help="takes per participant and gesture (default 10)")
+    p.add_argument("--takes", type=int, default=12,
+                   help="takes per participant and gesture (default 12: ~9.7k windows for 10 classes, ~7.4k for 7)")
     p.add_argument("--participants", type=int, default=None, help="use only the first N participants of the pool")
     p.add_argument("--recordings", type=Path, default=None,
                    help="instead of generating, replay every sg-recording/1 .npz under this folder")

@@ -138,6 +138,7 @@ class SegmentationDetector:
         self._world, self.config, self.mode = world, config, mode
         self.rng = np.random.default_rng(seed)
         self.last_boxes: dict[int, np.ndarray] = {}   # person index -> box of the latest detect()
+        self.last_t = float("nan")                     # world time of the latest detect()
 
     def person_boxes(self) -> dict[int, tuple[np.ndarray, int]]:
         """Person index -> (tight xyxy box of its visible pixels, full-resolution pixel count)."""
@@ -168,10 +169,15 @@ class SegmentationDetector:
         return out
 
     def detect(self, frame: Frame) -> Detections:
-        """Boxes of the people the camera sees well enough (plus optional false positives)."""
+        """Boxes of the people the camera sees well enough (plus optional false positives).
+
+        The segmentation is rendered from the world's current state: detect a frame in the
+        step it was read.
+        """
         cfg = self.config
         boxes, scores = [], []
         self.last_boxes = {}
+        self.last_t = self._world.t
         w, h = frame.size
         for i, (box, npix) in sorted(self.person_boxes().items()):
             ob = self._world.observation(i)
@@ -219,7 +225,8 @@ class ProjectedPoseSensor:
         if not tracks:
             return []
         n = len(world.people)
-        boxes = world.detector.last_boxes
+        # Associate with the segmentation boxes of this instant when the world's detector ran now.
+        boxes = world.detector.last_boxes if world.detector.last_t == world.t else {}
         ref = np.zeros((n, 4))
         for i in range(n):
             ref[i] = boxes[i] if i in boxes else self._keypoint_box(world.observation(i))

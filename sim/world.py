@@ -203,6 +203,7 @@ class World:
             self._rng = np.random.default_rng(seeds[2])
         else:
             self.pose_estimator.reset()
+        self.detector.last_boxes, self.detector.last_t = {}, float("nan")
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         j = self.config.light_jitter

@@ -148,3 +148,16 @@ def test_bad_configuration_names_the_field(standing_recording, recording_factory
     object.__setattr__(bad, "joints", bad.joints[:, :100])
     with pytest.raises(WorldError, match="joints"):
         PersonSpec(bad, 2.0, 0.0).validate(0)
+
+
+def test_missing_gl_backend_gives_a_clear_error(monkeypatch, standing_recording):
+    import sim.camera as camera
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("eglInitialize failed")
+
+    with World(WorldConfig(), seed=0) as w:
+        w.reset([PersonSpec(standing_recording, 2.0, 0.0)])
+        monkeypatch.setattr(camera.mujoco, "Renderer", broken)
+        with pytest.raises(camera.CameraError, match="MUJOCO_GL"):
+            w.camera.read()
