@@ -78,8 +78,10 @@ class _Take:
         return envelope(self.t, (self.timing.onset, self.timing.stroke), (self.timing.retraction, self.timing.end))
 
     def from_shoulder(self, side: int, offset_in_l: np.ndarray) -> np.ndarray:
-        """Chest-frame point at ``offset_in_l`` (units of arm length) from the shoulder."""
-        return self.body.shoulder_in_chest(side) + self.arm * np.asarray(offset_in_l, dtype=np.float64)
+        """Chest-frame point at ``offset_in_l`` (units of arm length) from the shoulder, in this person's gesture space."""
+        forward, outward, up = self.style["space_bias"]
+        bias = np.array([forward, SIDE_SIGN[side] * outward, up])
+        return self.body.shoulder_in_chest(side) + self.arm * (np.asarray(offset_in_l, dtype=np.float64) + bias)
 
     def jitter(self, scale: float, size: int = 3) -> np.ndarray:
         """A per-take random offset (standard deviation ``scale``)."""

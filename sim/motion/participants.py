@@ -122,6 +122,8 @@ class Participant:
         if rng.random() < 0.2:
             posture["rest_arms"] = "arms_crossed"
         style["stop_hands"] = 2 if rng.random() < 0.2 else 1
+        # Personal gesture space: some people gesture further out, higher or wider than others.
+        style["space_bias"] = [round(float(b), 4) for b in rng.normal(0.0, [0.04, 0.03, 0.04])]
         return cls(
             participant_id=participant_id, pool=pool, seed=int(seed), stature_m=stature,
             handedness=handedness or drawn_hand,

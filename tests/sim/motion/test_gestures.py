@@ -191,7 +191,7 @@ def test_come_beckons_repeatedly():
         tip_to_shoulder = np.linalg.norm(hand[:, 8] - stroke[:, _index(side, 5, 6)], axis=-1)
         assert np.ptp(tip_to_shoulder) > 0.03
         assert 0.7 <= _dominant_hz(tip_to_shoulder, rec.fps) <= 2.5
-        assert np.all(hand[:, 0, 0] > stroke[:, _index(side, 5, 6), 0] + 0.07)   # hand held out in front
+        assert np.all(hand[:, 0, 0] > stroke[:, _index(side, 5, 6), 0] + 0.04)   # hand held out in front
 
 
 def test_occupied_both_hands_busy_in_front_head_down():
@@ -228,3 +228,20 @@ def test_idle_is_micro_motion_only():
         assert np.all(j[:, 9:11, 2] < j[:, 5:7, 2].min(1, keepdims=True))
         head = j[:, 0]
         assert 0.0005 < np.linalg.norm(head - head.mean(0), axis=-1).mean() < 0.05   # alive, not frozen
+
+
+def test_frame_rate_changes_sampling_not_motion():
+    person = LAB[4]
+    slow, fast = perform(person, "wave", 2, fps=30.0), perform(person, "wave", 2, fps=60.0)
+    assert fast.fps == 60.0 and abs(fast.duration - slow.duration) < 0.05
+    np.testing.assert_allclose(fast.phases, slow.phases, atol=1e-6)
+    np.testing.assert_allclose(fast.joints[::2][:slow.num_frames], slow.joints[:fast.joints[::2].shape[0]], atol=2e-3)
+
+
+def test_lead_in_and_tail_lengths_follow_the_arguments():
+    short = perform(LAB[2], "salute", 0, lead_in_s=0.0, tail_s=0.0)
+    long = perform(LAB[2], "salute", 0, lead_in_s=2.0, tail_s=2.0)
+    assert short.meta["segments"]["onset"][0] == 0.0
+    assert long.meta["segments"]["onset"][0] >= 1.6 and long.duration > short.duration + 3.0
+    with pytest.raises(GestureError, match="lead_in_s"):
+        perform(LAB[2], "salute", 0, lead_in_s=-1.0)
