@@ -4,7 +4,9 @@ Rules (paper §3.2, Table 7; PROTOCOLS.md "Controller"):
 - act only when the fused max probability reaches the class threshold (0.7 by default);
 - at most one action per cooldown (5 s), except HALT, which is never delayed;
 - an approach never ends closer than 1.0 m, and never starts while stop is in force;
-- idle and scratch_head engage only a person whose face is present;
+- idle and scratch_head engage only a person whose face is present, and (beyond the paper) only
+  after ``engage_dwell_s`` of continuous confident non-interaction: a person who idles for a moment
+  before gesturing (every live trial starts so) is not walked up to before the gesture comes;
 - the uncertainty score u is never read.
 Beyond the paper, as safety backstops that only ever HALT: base motion stops when a person is
 measured inside ``proximity_halt_m`` or when the approached person leaves the view.
@@ -45,6 +47,7 @@ class ConservativeParams:
     approach_stop_distance_m: float = 1.0       # approaches end this far from the person (>= 1.0)
     face_gated_classes: tuple[str, ...] = _FACE_GATED_DEFAULT  # act on these only when the face is present
     smoothing_windows: int = 1                  # mean of the last n predictions per track; 1 = off (paper)
+    engage_dwell_s: float = 2.0                 # face-gated classes act after this long of continuous confident, facing evidence
     stop_memory_s: float = 3.0                  # no approach starts this long after any confident stop
     visible_within_s: float = 0.5               # a person counts as in view if seen this recently
     proximity_halt_m: float = 0.9               # HALT base motion if anyone is measured closer than this
@@ -67,6 +70,7 @@ class ConservativeParams:
         _check_number("cooldown_s", self.cooldown_s, low=0.0)
         _check_number("approach_stop_distance_m", self.approach_stop_distance_m, low=SOCIAL_DISTANCE_M)
         _check_number("stop_memory_s", self.stop_memory_s, low=0.0)
+        _check_number("engage_dwell_s", self.engage_dwell_s, low=0.0)
         _check_number("visible_within_s", self.visible_within_s, low=0.0)
         _check_number("proximity_halt_m", self.proximity_halt_m, low=0.0)
         if self.proximity_halt_m > self.approach_stop_distance_m:
@@ -185,6 +189,7 @@ class ConservativePolicy:
         self._history: dict[int, deque[np.ndarray]] = {}
         self._latest_confident: dict[int, str] = {}
         self._last_seen: dict[int, float] = {}
+        self._engage_since: dict[int, float] = {}
         self._last_stop_t = float("-inf")
         self._last_action_t = float("-inf")
         self._last_command: Command | None = None
@@ -238,12 +243,19 @@ class ConservativePolicy:
                 self._latest_confident[p.track_id] = label
                 if label == STOP:
                     self._last_stop_t = max(self._last_stop_t, now)
+            if reading.confident and label in self.params.face_gated_classes:
+                self._engage_since.setdefault(p.track_id, now)
+            else:
+                self._engage_since.pop(p.track_id, None)
+        for p in obs.people:
+            if not p.face_present:
+                self._engage_since.pop(p.track_id, None)
         self._forget_old_tracks(now)
         return fresh
 
     def _forget_old_tracks(self, now: float, keep_s: float = 30.0) -> None:
         for tid in [t for t, seen in self._last_seen.items() if now - seen > keep_s]:
-            for memory in (self._last_pred_t, self._history, self._latest_confident, self._last_seen):
+            for memory in (self._last_pred_t, self._history, self._latest_confident, self._last_seen, self._engage_since):
                 memory.pop(tid, None)
 
     def _visible(self, p: PersonState, now: float) -> bool:
@@ -299,8 +311,10 @@ class ConservativePolicy:
         if not r.confident or r.label == STOP:
             return None
         behavior, _ = BEHAVIOR_MAP[r.label]
-        if r.label in params.face_gated_classes and not p.face_present:
-            return None
+        if r.label in params.face_gated_classes:
+            since = self._engage_since.get(p.track_id)
+            if not p.face_present or since is None or now - since < params.engage_dwell_s:
+                return None
         stop_at = max(params.approach_stop_distance_m, SOCIAL_DISTANCE_M)
         if behavior in APPROACHING_BEHAVIORS:
             if self._stop_in_force(obs, now) or not math.isfinite(p.distance):

@@ -45,7 +45,7 @@ def test_implements_the_policy_protocol():
 
 @pytest.mark.parametrize("label", ALL_CLASSES)
 def test_each_confident_gesture_maps_to_its_behaviour(label):
-    cmd = _decide(ConservativePolicy(), 1.0, label, 0.9)
+    cmd = _decide(ConservativePolicy(ConservativeParams(engage_dwell_s=0.0)), 1.0, label, 0.9)
     assert cmd is not None and cmd.behavior == BEHAVIOR_MAP[label][0]
     assert cmd.track_id == 0 and cmd.t == 1.0
     if cmd.behavior in APPROACHING_BEHAVIORS:
@@ -140,16 +140,37 @@ def test_repeated_stop_while_already_halted_issues_nothing_new():
 
 
 def test_face_presence_gates_idle_and_scratch_head_only():
+    params = ConservativeParams(engage_dwell_s=0.0)
     for label in ("idle", "scratch_head"):
-        assert _decide(ConservativePolicy(), 1.0, label, 0.9, face=False) is None
-        assert _decide(ConservativePolicy(), 1.0, label, 0.9, face=True).behavior == Behavior.APPROACH
-    assert _decide(ConservativePolicy(), 1.0, "come", 0.9, face=False).behavior == Behavior.APPROACH
+        assert _decide(ConservativePolicy(params), 1.0, label, 0.9, face=False) is None
+        assert _decide(ConservativePolicy(params), 1.0, label, 0.9, face=True).behavior == Behavior.APPROACH
+    assert _decide(ConservativePolicy(params), 1.0, "come", 0.9, face=False).behavior == Behavior.APPROACH
+
+
+def test_idle_engages_only_after_the_dwell_of_continuous_facing_non_interaction():
+    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=2.0))
+    times = [0.5 + 0.27 * k for k in range(10)]  # a window every 8 frames
+    decisions = {t: _decide(policy, t, "idle" if t < 1.4 else "scratch_head", 0.9) for t in times}
+    acted = [t for t, c in decisions.items() if c is not None]
+    assert acted and acted[0] >= 2.5 and decisions[acted[0]].behavior == Behavior.APPROACH
+
+
+@pytest.mark.parametrize("interruption", ["unconfident", "face_lost", "other_gesture"])
+def test_an_interrupted_idle_restarts_the_dwell(interruption):
+    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0))
+    assert _decide(policy, 0.0, "idle", 0.9) is None
+    label, p, face = {"unconfident": ("idle", 0.5, True), "face_lost": ("idle", 0.9, False),
+                      "other_gesture": ("phone_call", 0.6, True)}[interruption]
+    assert _decide(policy, 0.6, label, p, face=face) is None
+    assert _decide(policy, 1.2, "idle", 0.9) is None       # 1.2 s after the first idle, but the run restarted
+    assert _decide(policy, 2.2, "idle", 0.9).behavior == Behavior.APPROACH
 
 
 def test_the_uncertainty_score_never_changes_a_decision():
+    params = ConservativeParams(engage_dwell_s=0.0)
     for label in ALL_CLASSES:
-        a = _decide(ConservativePolicy(), 1.0, label, 0.8, u=0.0)
-        b = _decide(ConservativePolicy(), 1.0, label, 0.8, u=1.0)
+        a = _decide(ConservativePolicy(params), 1.0, label, 0.8, u=0.0)
+        b = _decide(ConservativePolicy(params), 1.0, label, 0.8, u=1.0)
         assert (a is None) == (b is None) and (a is None or a.behavior == b.behavior)
 
 
@@ -296,6 +317,7 @@ _params = st.builds(
     cooldown_s=st.sampled_from([0.0, 1.0, 5.0]),
     approach_stop_distance_m=st.floats(1.0, 2.0),
     stop_memory_s=st.sampled_from([0.0, 3.0]),
+    engage_dwell_s=st.sampled_from([0.0, 0.5, 2.0]),
 )
 
 
@@ -306,6 +328,7 @@ def _run_stream(params, steps, u_override=None):
     next_id = 3
     people: dict[int, PersonState] = {}
     latest_confident: dict[int, str] = {}
+    engage_since: dict[int, float] = {}
     last_stop_t, last_cmd = -math.inf, None
     commands = []
     frame = 0
@@ -344,6 +367,14 @@ def _run_stream(params, steps, u_override=None):
                 latest_confident[tid] = p.label
         if new_stop:
             last_stop_t = t
+        for tid, p in fresh.items():
+            if confident(p) and p.label in params.face_gated_classes:
+                engage_since.setdefault(tid, t)
+            else:
+                engage_since.pop(tid, None)
+        for tid, p in people.items():
+            if not p.face_present:
+                engage_since.pop(tid, None)
         visible_stop = any(latest_confident.get(tid) == "stop" for tid in people)
         active = state.moving or state.busy
 
@@ -362,6 +393,7 @@ def _run_stream(params, steps, u_override=None):
                 assert last_cmd is None or t - last_cmd.t >= params.cooldown_s
                 if pred.label in params.face_gated_classes:
                     assert people[target].face_present
+                    assert t - engage_since[target] >= params.engage_dwell_s
                 if cmd.behavior in APPROACHING_BEHAVIORS:
                     # never approach on stop
                     assert not visible_stop and t - last_stop_t >= params.stop_memory_s
