@@ -45,6 +45,10 @@ def observation_space(num_classes: int) -> spaces.Dict:
     })
 
 
+def _clip(x: float, high: float) -> float:
+    return min(max(float(x), 0.0), high)
+
+
 def encode(person: PersonState | None, robot: RobotState, now: float, last_action_t: float,
            num_classes: int) -> dict[str, np.ndarray]:
     """Fresh arrays (never shared between calls) for one observation."""
@@ -56,20 +60,20 @@ def encode(person: PersonState | None, robot: RobotState, now: float, last_actio
         pred = person.prediction
         distance_known = math.isfinite(person.distance)
         person_vec[:] = [
-            1.0, pred is not None, person.face_present, np.clip(person.face_score, 0.0, 1.0),
-            distance_known, np.clip(person.distance, 0.0, MAX_DISTANCE_M) if distance_known else 0.0,
-            np.clip(now - pred.t, 0.0, MAX_PREDICTION_AGE_S) if pred is not None else 0.0,
+            1.0, pred is not None, person.face_present, _clip(person.face_score, 1.0),
+            distance_known, _clip(person.distance, MAX_DISTANCE_M) if distance_known else 0.0,
+            _clip(now - pred.t, MAX_PREDICTION_AGE_S) if pred is not None else 0.0,
         ]
         if pred is not None:
-            fused[:] = np.clip(pred.fused, 0.0, 1.0)
-            body[:] = np.clip(pred.body, 0.0, 1.0)
-            hand[:] = np.clip(pred.hand, 0.0, 1.0)
-            uncertainty[:] = np.clip([pred.u, *pred.u_terms], 0.0, 1.0)
+            np.clip(pred.fused, 0.0, 1.0, out=fused)
+            np.clip(pred.body, 0.0, 1.0, out=body)
+            np.clip(pred.hand, 0.0, 1.0, out=hand)
+            uncertainty[:] = [_clip(pred.u, 1.0), *(_clip(x, 1.0) for x in pred.u_terms)]
     since = now - last_action_t
     robot_vec = np.array([
-        robot.busy, robot.moving, np.clip(robot.base_speed, 0.0, MAX_SPEED),
-        np.clip(math.hypot(*robot.base_xy), 0.0, MAX_DISTANCE_M),
-        np.clip(since, 0.0, MAX_SINCE_ACTION_S) if math.isfinite(since) else MAX_SINCE_ACTION_S,
+        robot.busy, robot.moving, _clip(robot.base_speed, MAX_SPEED),
+        _clip(math.hypot(*robot.base_xy), MAX_DISTANCE_M),
+        _clip(since, MAX_SINCE_ACTION_S) if math.isfinite(since) else MAX_SINCE_ACTION_S,
     ], np.float32)
     behavior = np.zeros(len(BEHAVIORS), np.float32)
     behavior[BEHAVIORS.index(Behavior(robot.behavior))] = 1.0

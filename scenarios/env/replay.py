@@ -40,6 +40,7 @@ class TraceReplay:
         self._frames: dict[str, np.ndarray] = {}
         self._i = 0
         self._n = 0
+        self._predictions_of: dict[int, list[Prediction | None]] = {}   # traces are immutable: build once
 
     def set_face_hysteresis(self, on: float, off: float) -> None:
         """Replay face presence with other EMA thresholds (takes effect at the next trial)."""
@@ -58,7 +59,10 @@ class TraceReplay:
         self._i = 0
         self.robot.reset()
         self._face = self._face_presence(self._frames)
-        self._predictions = self._prediction_objects(self._frames)
+        if index not in self._predictions_of:
+            self._predictions_of[index] = self._prediction_objects(self._frames)
+        self._predictions = self._predictions_of[index]
+        self._true = self._frames["true_distance"].tolist()
         stroke = tr["stroke"][index]
         return TrialInfo(
             index=int(index), gesture=str(tr["gesture"][index]), participant=str(tr["participant"][index]),
@@ -134,7 +138,7 @@ class TraceReplay:
 
     def true_distance(self) -> float:
         """Recorded ground-truth distance less what the robot has travelled."""
-        return float(self._frames["true_distance"][self._row]) - self.robot.travelled
+        return self._true[self._row] - self.robot.travelled
 
     def contacts(self) -> int:
         """The kinematic model has no contacts (it never comes closer than the stop distance)."""
