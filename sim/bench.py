@@ -3,7 +3,10 @@
     python -m sim.bench                      # 1 and 3 people, 150 frames each, 640x480
     python -m sim.bench --people 1 2 3 --frames 300 --depth --out runs/bench.json
 
-Prints the median and 95th percentile of each part (milliseconds per frame) and the frame rate.
+Prints the median and 95th percentile of each part (wall milliseconds per frame), the process
+CPU time per frame, and the frame rate. "step" is physics (17 substeps of the G1 with its arm
+servos and support weld) + avatar replay + robot control; "render" the 640x480 RGB head
+camera; "detect" the segmentation render and boxes; "pose" projection, ray visibility, noise.
 """
 
 from __future__ import annotations
@@ -37,13 +40,14 @@ def _people(n: int) -> list[PersonSpec]:
 
 def run(n_people: int, frames: int, config: WorldConfig, seed: int = 0) -> dict[str, np.ndarray]:
     """Per-frame seconds of each part for ``frames`` frames with ``n_people`` in view."""
-    times = {p: np.zeros(frames) for p in PARTS}
+    times = {p: np.zeros(frames) for p in PARTS + ("cpu",)}
     with World(config, seed=seed) as world:
         world.reset(_people(n_people), seed=seed)
         for _ in range(5):  # warm up: GL contexts, caches
             world.step()
             world.detector.detect(world.camera.read())
         for k in range(frames):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             world.step()
             t1 = time.perf_counter()
@@ -54,6 +58,7 @@ def run(n_people: int, frames: int, config: WorldConfig, seed: int = 0) -> dict[
             tracks = [Track(j, det.xyxy[j], float(det.score[j])) for j in range(len(det))]
             world.pose_estimator.estimate(frame, tracks)
             t4 = time.perf_counter()
+            times["cpu"][k] = time.process_time() - c0
             for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
                 times[part][k] = dt
     times["total"] = sum(times[p] for p in PARTS)
@@ -87,14 +92,16 @@ def main(argv: list[str] | None = None) -> None:
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL={os.environ['MUJOCO_GL']}"
     print(f"sim.bench: {args.width}x{args.height}, {args.frames} frames, {args.variant}, {args.sensing}"
           f"{', depth' if args.depth else ''}; {machine}")
-    print(f"{'people':>6} " + " ".join(f"{part:>15}" for part in PARTS + ("total",)) + f" {'fps':>6}")
+    cols = PARTS + ("total", "cpu")
+    print(f"{'people':>6} " + " ".join(f"{part:>15}" for part in cols) + f" {'fps':>6}")
     report = {"config": vars(args) | {"out": str(args.out) if args.out else None}, "machine": machine, "runs": {}}
     for n in args.people:
         s = summarize(run(n, args.frames, config))
         report["runs"][str(n)] = s
-        cells = " ".join(f"{s[part]['median_ms']:6.1f} ({s[part]['p95_ms']:5.1f})" for part in PARTS + ("total",))
+        cells = " ".join(f"{s[part]['median_ms']:6.1f} ({s[part]['p95_ms']:5.1f})" for part in cols)
         print(f"{n:>6} {cells} {1000.0 / s['total']['median_ms']:6.1f}")
-    print("cells: median (p95) milliseconds per frame")
+    print("cells: median (p95) wall milliseconds per frame; cpu: process CPU time per frame (all threads),"
+          f" which contention does not inflate; load average {os.getloadavg()[0]:.1f}")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.out.with_suffix(args.out.suffix + ".tmp")

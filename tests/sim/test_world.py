@@ -161,3 +161,15 @@ def test_missing_gl_backend_gives_a_clear_error(monkeypatch, standing_recording)
         monkeypatch.setattr(camera.mujoco, "Renderer", broken)
         with pytest.raises(camera.CameraError, match="MUJOCO_GL"):
             w.camera.read()
+
+
+def test_phone_call_puts_a_phone_in_the_dominant_hand(world, recording_factory):
+    rec = recording_factory(n=10, label="phone_call")
+    world.reset([PersonSpec(rec, 2.0, 0.0)])
+    world.step()
+    phone = world.data.xpos[world.model.body("p0/phone").id]
+    palm = world.keypoints_3d(0)[[112, 121]].mean(0)  # right wrist and middle-finger base
+    assert np.linalg.norm(phone - palm) < 0.05
+    world.reset([PersonSpec(rec, 2.0, 0.0, hand_prop="none")])
+    world.step()
+    assert world.data.xpos[world.model.body("p0/phone").id][2] < -1.0  # parked below the floor
