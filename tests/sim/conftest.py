@@ -5,15 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.motion.human import Body, Pose, forward_kinematics
-from sim.motion.recording import Recording
-
 APPEARANCE = {"skin": [0.8, 0.6, 0.5], "shirt": [0.7, 0.2, 0.2], "trousers": [0.1, 0.1, 0.3], "hair": [0.1, 0.05, 0.0]}
 
 
 def make_recording(n: int = 60, label: str = "wave", right_wrist=None, left_wrist=None, fps: float = 30.0,
-                   participant: str = "syn01", phases=((0.5, 1.5),)) -> Recording:
+                   participant: str = "syn01", phases=((0.5, 1.5),)):
     """A standing person; optional (n,3) chest-frame wrist targets for either hand."""
+    # Imported here so that a change in the motion library cannot break collection of its own tests.
+    from sim.motion.human import Body, Pose, forward_kinematics
+    from sim.motion.recording import Recording
+
     body = Body.from_stature(1.75)
     pose = Pose.standing(body, n)
     if right_wrist is not None:
