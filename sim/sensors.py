@@ -35,10 +35,11 @@ class SensorError(ValueError):
 class PoseNoiseConfig:
     """Keypoint noise model standing in for RTMW-l 256x192 (pixels; per-part factors are modelling choices).
 
-    Visible keypoints: Gaussian error with std = max(floor_px, body_rel_sigma * person height in px
-    * (1 + distance_growth * max(0, depth - 2 m))) * part factor * (1 + speed / blur_px_per_frame);
-    a person 2 m away (about 540 px tall at 640x480) gets about 5 px on the body and 13 px on the
-    hands. Coordinates are quantised to the SimCC bin (half a crop pixel of the 1.25x-enlarged
+    Visible keypoints: Gaussian error with per-axis std = max(floor_px, body_rel_sigma * crop height
+    in px * (1 + distance_growth * max(0, depth - 2 m))) * part factor * (1 + speed /
+    blur_px_per_frame), the crop height being the person's apparent height capped at the image
+    height. Measured medians of the 2-D error for a still person at 640x480: body 6.3 px at 2 m
+    (person 567 px tall, crop 480 px) and 5.4 px at 3.5 m (317 px); hands 15.6 / 13.4 px; face 4.4 / 3.8 px. Coordinates are quantised to the SimCC bin (half a crop pixel of the 1.25x-enlarged
     box). Confidence: base per part, lowered for small people/hands and fast joints. Occluded
     keypoints keep a guess with ``occluded_sigma_mult`` times the error and a confidence in
     ``occluded_conf``; out-of-frame keypoints are clamped to the image with confidence in ``out_conf``.
@@ -282,7 +283,9 @@ class ProjectedPoseSensor:
         self._prev[i] = (t, ob.uv.copy())
         mid_depth = float(np.mean(ob.depth[[11, 12]]))
         rel = cfg.body_rel_sigma * (1 + cfg.distance_growth * max(0.0, mid_depth - 2.0))
-        base = max(cfg.floor_px, rel * ob.height_px)
+        # A top-down estimator sees the detection box, which the image edge cuts for close people.
+        crop_px = min(ob.height_px, float(h))
+        base = max(cfg.floor_px, rel * crop_px)
         sigma = base * np.asarray(cfg.part_sigma)[_PART] * (1 + speed / cfg.blur_px_per_frame)
         conf = np.asarray(cfg.part_conf)[_PART] * min(1.0, max(0.4, ob.height_px / cfg.small_person_px))
         for off in (sk.LEFT_HAND_OFFSET, sk.RIGHT_HAND_OFFSET):
@@ -294,7 +297,7 @@ class ProjectedPoseSensor:
         conf = np.where(occluded, rng.uniform(*cfg.occluded_conf, sk.NUM_WHOLEBODY), conf)
         conf = np.where(ob.in_frame, conf, rng.uniform(*cfg.out_conf, sk.NUM_WHOLEBODY))
         uv = ob.uv + rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2)) * sigma[:, None]
-        step = max(ob.height_px * 1.25 / cfg.crop_input_height / 2.0, 1e-3)  # SimCC bin in image pixels
+        step = max(crop_px * 1.25 / cfg.crop_input_height / 2.0, 1e-3)  # SimCC bin in image pixels
         uv = np.round(uv / step) * step
         uv = np.clip(uv, 0, [w - 1, h - 1])
         return np.concatenate([uv, np.clip(conf, 0, 1)[:, None]], axis=1)
