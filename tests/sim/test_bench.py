@@ -1,0 +1,38 @@
+"""sim.bench and sim.snapshots run end to end on small settings."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from sim.bench import PARTS, main as bench_main, run, summarize
+from sim.snapshots import main as snapshots_main
+from sim.world import WorldConfig
+
+
+def test_bench_times_every_part_for_several_people():
+    times = run(2, 3, WorldConfig(max_people=2))
+    summary = summarize(times)
+    for part in PARTS + ("total", "cpu"):
+        assert summary[part]["median_ms"] >= 0.0
+    np.testing.assert_allclose(times["total"], sum(times[p] for p in PARTS))
+    assert summary["render"]["median_ms"] > 0.0
+
+
+def test_bench_cli_writes_json(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    bench_main(["--people", "1", "--frames", "2", "--width", "320", "--height", "240", "--out", str(out)])
+    report = json.loads(out.read_text())
+    assert set(report["runs"]) == {"1"}
+    assert "fps" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_snapshots_write_the_readme_images(tmp_path):
+    snapshots_main(["--out", str(tmp_path)])
+    for name in ("head_indoor.png", "head_outdoor.png", "head_indoor_sensors.png", "third_person.png"):
+        img = cv2.imread(str(tmp_path / name))
+        assert img is not None and img.std() > 10, name
