@@ -23,18 +23,18 @@ from sg.types import Detections, Frame, Track
 class TrackerConfig:
     """BoT-SORT settings.
 
-    Score thresholds follow Ultralytics' ``botsort.yaml`` (track_high_thresh = new_track_thresh
-    = 0.25), the configuration a YOLO11n + BoT-SORT deployment such as the paper's runs: YOLO
-    scores people seen from the side or partly occluded well below the MOT17-tuned 0.6 / 0.7
-    of the library defaults, and those people must still be tracked. A spurious box must
-    survive ``minimum_consecutive_frames`` matches before it becomes a track.
+    The score thresholds are 0.5, not the library's MOT17-tuned 0.6 / 0.7: a detector scores a
+    person seen from the side or with the legs cut off by the frame around 0.5 (YOLO11n does, and
+    so does the sim detector), and that person must still be tracked. Going lower (Ultralytics'
+    current 0.25) would turn steady background false positives (about 0.45) into tracks. A
+    spurious box must also survive ``minimum_consecutive_frames`` matches to become a track.
     """
 
     lost_track_buffer: int = 30                 # frames (at 30 fps) a lost track is kept for re-association
     frame_rate: float = 30.0
-    track_activation_threshold: float = 0.25    # detection score needed to start a track
+    track_activation_threshold: float = 0.5     # detection score needed to start a track
     minimum_consecutive_frames: int = 2         # matches before a new track gets an id
-    high_conf_det_threshold: float = 0.25       # first-stage association threshold on detection score
+    high_conf_det_threshold: float = 0.5        # first-stage association threshold on detection score
     enable_cmc: bool = True                     # camera-motion compensation from the frame
     cmc_method: Literal["orb", "sift", "sparseOptFlow", "ecc"] = "sparseOptFlow"
     cmc_downscale: int = 2

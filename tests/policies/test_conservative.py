@@ -237,6 +237,7 @@ def test_defaults_are_the_papers():
     p = ConservativeParams()
     assert p.threshold == 0.7 and p.cooldown_s == 5.0 and p.approach_stop_distance_m == 1.0
     assert p.face_gated_classes == ("idle", "scratch_head") and p.smoothing_windows == 1
+    assert p.engage_dwell_s == 0.0  # the paper engages an idle, facing person at once
 
 
 def test_params_round_trip_through_json(tmp_path):

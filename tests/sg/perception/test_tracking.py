@@ -121,10 +121,20 @@ def test_config_is_validated():
 
 
 def test_a_person_scored_low_by_the_detector_is_still_tracked():
-    """YOLO scores a person seen from the side around 0.5; they must still become a track."""
+    """A person seen from the side scores around 0.5; they must still become a track, and stay one
+    while their score wobbles below it."""
     tracker = BotSortTracker()
-    ids = [t.track_id for i in range(5) for t in tracker.update(_dets([200, 80, 300, 460], score=0.5), _frame(i))]
-    assert set(ids) == {0} and len(ids) == 5
+    scores = [0.52, 0.51, 0.53, 0.45, 0.3, 0.52]
+    ids = [t.track_id for i, s in enumerate(scores) for t in tracker.update(_dets([200, 80, 300, 460], score=s), _frame(i))]
+    assert ids == [0] * len(scores)
+
+
+def test_a_steady_low_score_false_positive_never_becomes_a_track():
+    tracker = BotSortTracker()
+    seen = set()
+    for i in range(30):
+        seen |= {t.track_id for t in tracker.update(_dets([20, 20, 60, 60], score=0.45), _frame(i))}
+    assert seen == set()
 
 
 def test_a_box_that_flickers_for_one_frame_never_becomes_a_track():
@@ -133,5 +143,5 @@ def test_a_box_that_flickers_for_one_frame_never_becomes_a_track():
     seen = set()
     for i in range(30):
         boxes = [person] + ([[20 + 17 * i, 50, 120 + 17 * i, 300]] if i % 3 == 1 else [])
-        seen |= {t.track_id for t in tracker.update(_dets(*boxes, score=0.5), _frame(i))}
+        seen |= {t.track_id for t in tracker.update(_dets(*boxes, score=0.6), _frame(i))}
     assert seen == {0}
