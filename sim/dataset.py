@@ -193,8 +193,17 @@ class _FrameStub:
         return self._size
 
 
+class DatasetBuildError(RuntimeError):
+    """One recording could not be replayed; the message names it."""
+
+
 def _run(args: tuple[Task, DatasetConfig]) -> dict:
-    return replay_task(*args)
+    task = args[0]
+    try:
+        return replay_task(*args)
+    except Exception as e:
+        where = task.path or f"pool {task.pool} participant {task.participant} gesture {task.gesture} take {task.take}"
+        raise DatasetBuildError(f"sim.dataset: {where}: {type(e).__name__}: {e}") from e
 
 
 def make_tasks(pool: str, classes: tuple[str, ...], takes: int, seed: int, participants: int | None = None) -> list[Task]:

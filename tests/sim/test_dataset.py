@@ -83,3 +83,12 @@ def test_ground_truth_sensing_gives_full_confidence(recordings):
     in_frame = exact.body[..., 2] > 0
     assert np.all(exact.body[..., 2][in_frame] == 1.0)
     assert rendered.body[..., 2][in_frame].mean() < 0.95
+
+
+def test_a_broken_recording_is_named_in_the_error(tmp_path):
+    from sim.dataset import DatasetBuildError
+
+    bad = tmp_path / "broken.npz"
+    np.savez(bad, joints=np.zeros((3, 5, 3), np.float32))
+    with pytest.raises(DatasetBuildError, match="broken.npz"):
+        build([Task(-1, "", 0, 0, path=str(bad))], ORIGINAL_CLASSES, workers=1, progress=False)
