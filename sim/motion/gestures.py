@@ -61,6 +61,7 @@ class _Take:
     amplitude: float
     tempo: float
     style: dict
+    effort: float = 1.0     # < 1: a half-hearted take, smaller and closer to the body
 
     @property
     def m(self) -> float:
@@ -81,7 +82,10 @@ class _Take:
         """Chest-frame point at ``offset_in_l`` (units of arm length) from the shoulder, in this person's gesture space."""
         forward, outward, up = self.style["space_bias"]
         bias = np.array([forward, SIDE_SIGN[side] * outward, up])
-        return self.body.shoulder_in_chest(side) + self.arm * (np.asarray(offset_in_l, dtype=np.float64) + bias)
+        # Low effort pulls the hand toward a forearm-forward position at the waist.
+        neutral = np.array([0.35, 0.0, -0.55])
+        offset = neutral + self.effort * (np.asarray(offset_in_l, dtype=np.float64) - neutral)
+        return self.body.shoulder_in_chest(side) + self.arm * (offset + bias)
 
     def jitter(self, scale: float, size: int = 3) -> np.ndarray:
         """A per-take random offset (standard deviation ``scale``)."""
@@ -267,7 +271,7 @@ def _handshake_durations(p: Participant, rng, tempo):
 
 def _handshake(k: _Take) -> None:
     m, amp = k.m, k.amplitude
-    offset = np.array([0.62 + 0.08 * (amp - 1.0), -m * 0.10, -0.62 + k.style["handshake_height"]]) + k.jitter(0.03)
+    offset = np.array([0.66 + 0.08 * (amp - 1.0), -m * 0.10, -0.60 + k.style["handshake_height"]]) + k.jitter(0.03)
     target = k.from_shoulder(k.side, offset)
     if k.style["pump"]:
         target = target + k.arm * 0.03 * k.stroke_osc(2.0, 2.0)[:, None] * np.array([0.0, 0.0, 1.0])
@@ -415,17 +419,18 @@ class _Spec:
     durations: Callable
     apply: Callable
     side: str   # "dominant" | "right" (conventionally right-handed gestures)
+    min_effort: float = 0.6   # how half-hearted a take may get and still be this gesture
 
 
 _SPECS: dict[str, _Spec] = {
     "come": _Spec(_come_durations, _come, "dominant"),
-    "wave": _Spec(_wave_durations, _wave, "dominant"),
+    "wave": _Spec(_wave_durations, _wave, "dominant", min_effort=0.88),
     "stop": _Spec(_stop_durations, _stop, "dominant"),
     "phone_call": _Spec(_phone_durations, _phone_call, "dominant"),
     "occupied": _Spec(_occupied_durations, _occupied, "dominant"),
     "idle": _Spec(_idle_durations, _idle, "dominant"),
     "scratch_head": _Spec(_scratch_durations, _scratch_head, "dominant"),
-    "handshake": _Spec(_handshake_durations, _handshake, "right"),
+    "handshake": _Spec(_handshake_durations, _handshake, "right", min_effort=0.88),
     "salute": _Spec(_salute_durations, _salute, "right"),
     "thumbs_up": _Spec(_thumbs_durations, _thumbs_up, "dominant"),
 }
@@ -471,11 +476,16 @@ def perform(participant: Participant, gesture: str, take: int, *, lead_in_s: flo
         side = 1 - side
     elif spec.side == "dominant" and rng.random() < 0.08:   # an occasional take with the other hand
         side = 1 - side
-    take_state = _Take(participant, body, pose, t, rng, timing, side, amplitude, tempo, {**participant.style, **extra})
+    # Most takes are performed fully; now and then one is half-hearted.
+    lazy = rng.random() < 0.12
+    low = spec.min_effort
+    effort = float(rng.uniform(low, max(0.8, low + 0.05)) if lazy else np.clip(rng.normal(1.0, 0.04), 0.92, 1.05))
+    take_state = _Take(participant, body, pose, t, rng, timing, side, amplitude * (0.8 if lazy else 1.0), tempo,
+                       {**participant.style, **extra}, effort)
     spec.apply(take_state)
     phase_end = min(timing.retraction, t[-1])
     meta = {
-        "take": int(take), "gesture": gesture, "side": "left" if side == LEFT else "right",
+        "take": int(take), "gesture": gesture, "side": "left" if side == LEFT else "right", "effort": round(effort, 4),
         "segments": {name: [round(a, 4), round(b, 4)] for name, a, b in (
             ("onset", timing.onset, timing.stroke), ("stroke", timing.stroke, timing.hold),
             ("hold", timing.hold, timing.retraction), ("retraction", timing.retraction, timing.end))},
