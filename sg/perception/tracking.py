@@ -37,6 +37,8 @@ class TrackerConfig:
     high_conf_det_threshold: float = 0.5        # first-stage association threshold on detection score
     enable_cmc: bool = True                     # camera-motion compensation from the frame
     cmc_method: Literal["orb", "sift", "sparseOptFlow", "ecc"] = "sparseOptFlow"
+    # 1/3 would cost 1.6 ms instead of 6.6 ms per 640x480 frame on a 2-core CPU, but loses fine
+    # texture to aliasing (a 70 px pan over a fine texture is then missed), so keep the library's 1/2.
     cmc_downscale: int = 2
     use_timestamps: bool = True                 # Kalman step from frame times (handles dropped frames)
 
