@@ -106,6 +106,22 @@ class PersonSpec:
             raise WorldError(f"people[{k}].hand_prop: {self.hand_prop!r} is not auto, phone or none")
 
 
+_STEP_HZ = 0.9  # leg-swing cycles per second while walking in (two steps per cycle)
+_LEGS = ((11, (13, 15, 17, 18, 19)), (12, (14, 16, 20, 21, 22)))
+
+
+def _swing_legs(local: np.ndarray, angle: float) -> np.ndarray:
+    """Swing the legs of (133,3) participant-frame keypoints about the hips (a walking animation)."""
+    out = local.copy()
+    for sign, (hip, chain) in zip((1.0, -1.0), _LEGS):
+        a = sign * angle
+        c, s = np.cos(a), np.sin(a)
+        rel = out[list(chain)] - out[hip]
+        out[list(chain)] = out[hip] + np.stack([c * rel[:, 0] + s * rel[:, 2], rel[:, 1],
+                                                -s * rel[:, 0] + c * rel[:, 2]], axis=1)
+    return out
+
+
 class _Replay:
     """Places a recording in the world: position, heading, optional walk-in, and time lookup."""
 
@@ -128,9 +144,11 @@ class _Replay:
         """(133,3) world keypoints at world time t."""
         tau = t - self.delay
         pos, yaw = self.goal, self.yaw
+        swing = 0.0
         if tau < self.walk_s:
             s = max(tau, 0.0) / self.walk_s
             pos, yaw = self.start + s * (self.goal - self.start), self.walk_yaw
+            swing = 0.35 * np.sin(2 * np.pi * _STEP_HZ * max(tau, 0.0)) if tau > 0 else 0.0
         elif tau < self.walk_s + self.turn_s:
             s = (tau - self.walk_s) / self.turn_s
             yaw = self.walk_yaw + s * float(np.angle(np.exp(1j * (self.yaw - self.walk_yaw))))
@@ -140,6 +158,8 @@ class _Replay:
         i1 = min(i0 + 1, len(self.joints) - 1)
         a = x - i0 if i1 > i0 else 0.0
         local = (1 - a) * self.joints[i0] + a * self.joints[i1]
+        if swing:
+            local = _swing_legs(local, swing)
         c, s_ = np.cos(yaw), np.sin(yaw)
         rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
         return local @ rot.T + np.array([pos[0], pos[1], 0.0])
