@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Protocol, Sequence
 
@@ -55,6 +56,7 @@ class PerceptionConfig:
     forget_s: float = 2.0               # ... and this long, all their state is dropped
     hfov_rad: float = math.radians(69.4)  # camera field of view for the box-height distance fallback (D435 colour)
     person_height_m: float = 1.7        # assumed stature for that fallback; <= 0 disables it
+    clock_reset_s: float = 1.0          # time running backwards by more than this means a new clock: start afresh
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.confidence_threshold <= 1.0:
@@ -141,9 +143,11 @@ class PerceptionStack:
         self._faces = FacePresence(self.config.face)
         self._selector = TargetSelector(self.config.target)
         self._people: dict[int, _Person] = {}
+        self._last_t: float | None = None
 
     def reset(self) -> None:
         """Forget every person and track (between trials)."""
+        self._last_t = None
         self.tracker.reset()
         self._windows.reset()
         self._faces.reset()
@@ -158,8 +162,13 @@ class PerceptionStack:
     def step(self, frame: Frame) -> PerceptionOutput:
         """Process one frame."""
         validate_frame(frame)
-        cfg = self.config
         t = float(frame.t)
+        if self._last_t is not None and t < self._last_t - self.config.clock_reset_s:
+            warnings.warn(f"PerceptionStack: frame time went back from {self._last_t:.3f} s to {t:.3f} s; "
+                          "treating it as a new clock and forgetting all tracks (call reset() between runs)",
+                          RuntimeWarning, stacklevel=2)
+            self.reset()
+        self._last_t = t if self._last_t is None else max(self._last_t, t)
         clock = time.perf_counter
         t0 = clock()
         detections = self.detector.detect(frame)

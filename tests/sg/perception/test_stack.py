@@ -190,3 +190,22 @@ def test_the_real_recognizer_plugs_in_unchanged():
     assert len(preds) == 2 and {p.track_id for p in preds} == {t.track_id for t in outs[16].tracks}
     assert all(p.fused.shape == (len(ALL_CLASSES),) and abs(float(p.fused.sum()) - 1) < 1e-4 for p in preds)
     assert all(0.0 <= p.u <= 1.0 for p in preds)
+
+
+def test_a_clock_that_restarts_starts_the_stack_afresh_with_a_warning():
+    stack, rec = _stack(1)
+    for i in range(40):
+        stack.step(_frame(i))
+    with pytest.warns(RuntimeWarning, match="new clock"):
+        out = stack.step(_frame(0))
+    assert out.tracks and out.tracks[0].track_id == 0  # ids restart too
+    classified = [i for i in range(1, 20) if stack.step(_frame(i)).predictions]
+    assert classified == [16]
+
+
+def test_a_slightly_out_of_order_frame_is_tolerated():
+    stack, _ = _stack(1)
+    for i in range(20):
+        stack.step(_frame(i))
+    out = stack.step(_frame(18))  # a late frame: no reset, the tracker keeps its answer
+    assert out.people and out.people[0].track_id == 0
