@@ -209,3 +209,18 @@ def test_a_slightly_out_of_order_frame_is_tolerated():
         stack.step(_frame(i))
     out = stack.step(_frame(18))  # a late frame: no reset, the tracker keeps its answer
     assert out.people and out.people[0].track_id == 0
+
+
+def test_among_three_people_the_one_who_beckons_becomes_the_target_and_stays():
+    """The person at the right edge beckons from t = 1 s; the others (one of them central) idle unconfidently."""
+    def script(call, w):
+        x = float(np.mean(w.body[-1, :, 0]))
+        return ("come", 0.92) if 450 < x < 570 and w.t_end > 1.0 else ("idle", 0.5)
+
+    stack, _ = _stack(3, recognizer=FakeRecognizer(script))
+    targets = [stack.step(_frame(i)).target for i in range(90)]
+    beckoner = next(t.track_id for t in stack.step(_frame(90)).tracks if 450 < (t.xyxy[0] + t.xyxy[2]) / 2 < 570)
+    assert targets[0] is not None
+    switch = targets.index(beckoner)
+    assert 30 <= switch <= 45                     # after the first confident "come" window (+ switch_frames)
+    assert set(targets[switch:]) == {beckoner}    # and it does not flicker afterwards
