@@ -1,8 +1,12 @@
 """``python -m scenarios.adaptation``: offline deployment adaptation (P4, paper Table 4) end to end in the world.
 
-1. Deployment: every adapt-pool participant performs all 10 gestures (``--deploy-takes`` takes
-   each) in front of the simulated G1 running the 7-class base model, with the SegmentMiner
-   saving uncertain segments (u > 0.3) with their rendered RGB clips (the greeter loop, mining on).
+1. Deployment: each adapt-pool participant holds ``--deploy-takes`` sessions in front of the
+   simulated G1 running the 7-class base model; in a session they perform all 10 gestures back
+   to back in a shuffled order (one continuous recording, so uncertain windows can merge across
+   gestures as in the paper). The rendered head camera feeds the perception stack and the
+   SegmentMiner saves uncertain segments (u > 0.3) with their RGB clips. The robot holds its
+   position during deployment sessions, so the whole session stays in view (acting on
+   gestures is P5's subject, ``scenarios.greeter``).
 2. Labelling: the oracle labeler splits each segment at the scripted ground-truth boundaries
    with boundary jitter and 5.6% wrong labels; clips under 3 s are dropped.
 3. Verification: the automatic reviewer rejects labels that disagree with the ground truth
@@ -22,21 +26,28 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Sequence
 
-from scenarios.greeter import DEFAULT_CHECKPOINT, GreeterConfig, ProtocolError, build_specs, machine_description, run_protocol
-from scenarios.trial import CheckpointMissing
+import numpy as np
+
+from scenarios.greeter import DEFAULT_CHECKPOINT, ProtocolError, machine_description, trial_seed
+from scenarios.report import RunFolder
+from scenarios.trial import CheckpointMissing, load_recognizer, make_closed_loop
 from sg.adapt import AdaptConfig, AdaptationError, adapt, clip_metrics, format_gate, window_probabilities
 from sg.checkpoint import load_model
 from sg.labeling.base import MIN_CLIP_S, label_store
 from sg.labeling.oracle import GroundTruth, OracleConfig, OracleLabeler
 from sg.labeling.review import AutoReviewer
 from sg.segments.dataset import verified_windows
+from sg.segments.miner import SegmentMiner
 from sg.segments.store import SegmentStore, SegmentStoreError, atomic_write_bytes
 from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
 from sg.windows import WindowDataset
@@ -81,23 +92,167 @@ class AdaptationProtocolConfig:
             raise ProtocolError(f"--rehearsal {self.rehearsal}: file not found")
 
 
-def ground_truth_of(specs) -> GroundTruth:
-    """Scripted timelines of the deployment trials: idle lead-in, the gesture (onset to end of retraction), idle tail."""
-    timelines = {}
-    for spec in specs:
-        rec = spec.recording
-        seg = rec.meta.get("segments", {})
-        if "onset" in seg and "retraction" in seg:
-            a, b = float(seg["onset"][0]), min(float(seg["retraction"][1]), float(rec.duration))
+Interval = tuple[float, float, str]
+
+
+def take_intervals(rec, gesture: str, offset: float = 0.0) -> list[Interval]:
+    """Ground truth of one generated take: idle lead-in, the gesture (onset to end of retraction), idle tail."""
+    seg = rec.meta.get("segments", {})
+    duration = float(rec.duration)
+    if gesture != "idle" and "onset" in seg and "retraction" in seg:
+        a, b = float(seg["onset"][0]), min(float(seg["retraction"][1]), duration)
+    else:
+        a, b = 0.0, duration
+    out = [(a, b, gesture)]
+    if a > 0:
+        out.insert(0, (0.0, a, "idle"))
+    if duration > b:
+        out.append((b, duration, "idle"))
+    return [(x + offset, y + offset, lab) for x, y, lab in out]
+
+
+def merge_intervals(intervals: Sequence[Interval]) -> list[Interval]:
+    """Join touching intervals of the same label (an idle tail and the next idle lead-in are one action)."""
+    out: list[Interval] = []
+    for a, b, lab in sorted(intervals):
+        if out and out[-1][2] == lab and a <= out[-1][1] + 1e-6:
+            out[-1] = (out[-1][0], max(b, out[-1][1]), lab)
         else:
-            a, b = 0.0, float(rec.duration)
-        intervals = [(a, b, spec.gesture)]
-        if a > 0:
-            intervals.insert(0, (0.0, a, "idle"))
-        if rec.duration > b:
-            intervals.append((b, float(rec.duration), "idle"))
-        timelines[f"trial-{spec.index:04d}"] = intervals
-    return GroundTruth(timelines)
+            out.append((a, b, lab))
+    return out
+
+
+def session_recording(participant, gestures: Sequence[str], take: int, crossfade_s: float = 0.3):
+    """(recording, ground truth): one take of each gesture back to back, as one continuous performance.
+
+    Each take starts where the previous one ended: the difference between the last pose of one
+    take and the first pose of the next decays linearly over ``crossfade_s``.
+    """
+    from sim.motion.gestures import perform
+    from sim.motion.recording import UNLABELED, Recording, validate_recording
+
+    takes = [perform(participant, g, take) for g in gestures]
+    fps = float(takes[0].fps)
+    n_fade = max(1, int(round(crossfade_s * fps)))
+    joints, phases, truth = [], [], []
+    offset = 0.0
+    for g, rec in zip(gestures, takes):
+        j = np.array(rec.joints, np.float32)
+        if joints:
+            gap = joints[-1][-1] - j[0]
+            ramp = np.clip(1.0 - np.arange(len(j)) / n_fade, 0.0, 1.0)[:, None, None]
+            j = j + ramp * gap
+        joints.append(j)
+        phases.append(np.asarray(rec.phases, np.float32).reshape(-1, 2) + offset)
+        truth.extend(take_intervals(rec, g, offset))
+        offset += len(j) / fps
+    meta = dict(takes[0].meta)
+    meta.update(session={"gestures": list(gestures), "take": int(take)}, take=int(take), gesture=UNLABELED)
+    rec = Recording(joints=np.concatenate(joints).astype(np.float32), fps=fps, label=UNLABELED, participant=takes[0].participant,
+                    phases=np.concatenate(phases), meta=meta)
+    validate_recording(rec, source=f"session {participant.participant_id} take {take}")
+    return rec, merge_intervals(truth)
+
+
+@dataclass(frozen=True)
+class Session:
+    """One deployment session: who, which take of every gesture, in which order, where."""
+
+    session_id: str
+    participant: int      # index in the adapt pool
+    take: int
+    gestures: tuple[str, ...]
+    seed: int
+    distance_m: float
+
+
+def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
+    """participants x deploy takes sessions; gesture order and distance drawn from each session's seed."""
+    out = []
+    for p in range(config.participants):
+        for take in range(config.deploy_takes):
+            i = len(out)
+            seed = trial_seed(config.seed, i)
+            rng = np.random.default_rng(seed)
+            order = tuple(ALL_CLASSES[k] for k in rng.permutation(len(ALL_CLASSES)))
+            out.append(Session(f"session-{i:03d}", p, take, order, seed, float(rng.uniform(2.0, 2.5))))
+    return out
+
+
+_WORKER: dict = {}
+
+
+def _init_session_worker(base: str, sensing: str, store_dir: str, threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+    recognizer = load_recognizer(base)
+    _WORKER.update(loop=make_closed_loop(recognizer, sensing=sensing), store=SegmentStore(store_dir),
+                   version=str(recognizer.version))
+
+
+def _run_session(session: Session) -> dict:
+    """Replay one session through camera -> perception -> miner (the robot holds position)."""
+    from sim.motion.participants import make_pool
+    from sim.world import PersonSpec
+
+    loop, store = _WORKER["loop"], _WORKER["store"]
+    person = make_pool("adapt")[session.participant]
+    rec, _ = session_recording(person, session.gestures, session.take)
+    t0 = time.perf_counter()
+    world, stack = loop.world, loop.stack
+    world.reset([PersonSpec(recording=rec, distance=session.distance_m, bearing=0.0, facing=0.0)], seed=session.seed)
+    stack.reset()
+    miner = SegmentMiner(store, model_version=_WORKER["version"], session=session.session_id)
+    frames = int(round(rec.duration * float(getattr(getattr(world, "config", None), "fps", 30.0))))
+    for _ in range(frames):
+        frame = world.camera.read()
+        miner.add_frame(frame)
+        out = stack.step(frame)
+        for window, prediction in zip(out.windows, out.predictions):
+            miner.observe(window, prediction)
+        world.step()
+    miner.close()
+    st = miner.stats
+    return {"session": session.session_id, "participant": person.participant_id, "take": session.take,
+            "gestures": list(session.gestures), "duration_s": round(float(rec.duration), 2), "frames": frames,
+            "windows": st.windows_seen, "windows_mined": st.windows_mined, "segments": st.segments_written,
+            "write_failures": st.write_failures, "wall_s": round(time.perf_counter() - t0, 1)}
+
+
+def run_sessions(config: "AdaptationProtocolConfig", sessions: Sequence[Session], store_dir: Path,
+                 progress: bool = True) -> list[dict]:
+    """All deployment sessions, in ``config.workers`` processes; results in session order."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(sessions), desc="deployment sessions", unit="session", disable=not progress)
+    rows = []
+    if config.workers == 1:
+        _init_session_worker(config.base, config.sensing, str(store_dir), max(1, os.cpu_count() or 1))
+        try:
+            for s in sessions:
+                rows.append(_run_session(s))
+                bar.update(1)
+        finally:
+            _WORKER["loop"].close()
+            _WORKER["store"].close()
+            _WORKER.clear()
+    else:
+        with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn"), initializer=_init_session_worker,
+                                 initargs=(config.base, config.sensing, str(store_dir), 1)) as ex:
+            for row in ex.map(_run_session, sessions):
+                rows.append(row)
+                bar.update(1)
+    bar.close()
+    return rows
+
+
+def ground_truth_of(config: "AdaptationProtocolConfig", sessions: Sequence[Session]) -> GroundTruth:
+    """The scripted timelines of the sessions, keyed by session id (the miner's session)."""
+    from sim.motion.participants import make_pool
+
+    pool = make_pool("adapt")
+    return GroundTruth({s.session_id: session_recording(pool[s.participant], s.gestures, s.take)[1] for s in sessions})
 
 
 def build_test_set(config: AdaptationProtocolConfig) -> WindowDataset:
@@ -133,7 +288,8 @@ def format_table4(results: dict) -> str:
     lines += [
         "",
         f"test set: {base['clips']} clips of the adapt pool (takes not used in deployment), clip = majority vote of its windows",
-        f"mining: {c['trials']} deployment trials -> {c['segments']} uncertain segments (u > 0.3)",
+        f"mining: {c['sessions']} deployment sessions ({c['session_seconds']:g} s) -> {c['segments']} uncertain "
+        "segments (u > 0.3)",
         f"labelling: {c['clips_proposed']} single-action clips proposed, {c['clips_kept']} kept after the "
         f"{results['config']['min_clip_s']:g} s rule (paper: {PAPER_COUNTS['clips_proposed']} -> {PAPER_COUNTS['clips_kept']})",
         f"verification: {c['labels_rejected']} labels rejected, {c['pseudo_clips']} clips used "
@@ -146,15 +302,16 @@ def format_table4(results: dict) -> str:
 def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, dict]:
     """The whole protocol; returns (run folder, results)."""
     t_start = time.perf_counter()
-    greeter = GreeterConfig(participants=config.participants, trials=config.deploy_takes, pool="adapt",
-                            seed=config.seed, workers=config.workers, sensing=config.sensing,
-                            checkpoint=config.base, out=config.out, mine=True)
-    run_folder, _, records = run_protocol(greeter, progress=progress, title="P4 deployment sessions (7-class base model)",
-                                          scenario="adaptation")
-    folder = run_folder.path
+    load_recognizer(config.base)  # fail fast on a bad checkpoint, before any session runs
+    folder = RunFolder(config.out, "adaptation").path
+    atomic_write_bytes(folder / "config.json", json.dumps({**asdict(config), "machine": machine_description(),
+                                                           "command": " ".join(sys.argv)}, indent=1).encode())
+    sessions = plan_sessions(config)
+    rows = run_sessions(config, sessions, folder / "segments", progress=progress)
+    atomic_write_bytes(folder / "sessions.json", json.dumps(rows, indent=1).encode())
     t_deploy = time.perf_counter() - t_start
 
-    gt = ground_truth_of(build_specs(greeter))
+    gt = ground_truth_of(config, sessions)
     gt.save(folder / "ground_truth.json")
     store = SegmentStore(folder / "segments")
     n_segments = len(store.records())
@@ -190,7 +347,8 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
     results = {
         "config": asdict(config),
         "machine": machine_description(),
-        "counts": {"trials": len(records), "segments": n_segments, "clips_proposed": lab.clips, "clips_kept": lab.kept,
+        "counts": {"sessions": len(rows), "session_seconds": round(sum(r["duration_s"] for r in rows), 1),
+                   "segments": n_segments, "clips_proposed": lab.clips, "clips_kept": lab.kept,
                    "labels_rejected": review.rejected, "labels_accepted": review.accepted,
                    "pseudo_clips": export.clips_used, "pseudo_windows": export.windows,
                    "test_windows": len(test)},

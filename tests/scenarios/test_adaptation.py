@@ -1,27 +1,59 @@
-"""scenarios.adaptation: ground-truth timelines of deployment trials and the Table 4 layout."""
+"""scenarios.adaptation: continuous deployment sessions, their ground truth, and the Table 4 layout."""
 
 from __future__ import annotations
 
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
-from scenarios.adaptation import PAPER_TABLE4, format_table4, ground_truth_of
+from scenarios.adaptation import (PAPER_TABLE4, AdaptationProtocolConfig, format_table4, merge_intervals,
+                                  plan_sessions, session_recording, take_intervals)
+from sg.types import ALL_CLASSES
 
 
-def test_ground_truth_has_idle_around_the_gesture():
+def test_take_intervals_put_idle_around_the_gesture():
     rec = SimpleNamespace(duration=6.0, meta={"segments": {"onset": [1.1, 1.5], "stroke": [1.5, 3.0], "hold": [3.0, 3.5],
                                                             "retraction": [3.5, 4.2]}})
-    gt = ground_truth_of([SimpleNamespace(index=3, recording=rec, gesture="salute")])
-    assert gt.timelines["trial-0003"] == [(0.0, 1.1, "idle"), (1.1, 4.2, "salute"), (4.2, 6.0, "idle")]
+    assert take_intervals(rec, "salute", offset=10.0) == [(10.0, 11.1, "idle"), (11.1, 14.2, "salute"), (14.2, 16.0, "idle")]
+    assert take_intervals(rec, "idle") == [(0.0, 6.0, "idle")]
+    assert merge_intervals([(0, 1, "idle"), (1, 2, "idle"), (2, 3, "wave"), (3, 4, "idle")]) == [
+        (0, 2, "idle"), (2, 3, "wave"), (3, 4, "idle")]
+
+
+def test_session_is_one_continuous_valid_recording_with_its_ground_truth():
+    from sim.motion.participants import make_pool
+
+    person = make_pool("adapt")[0]
+    rec, truth = session_recording(person, ("wave", "salute", "idle"), take=0)
+    assert rec.label == "unlabeled" and rec.participant == person.participant_id
+    assert truth[-1][1] == pytest.approx(rec.duration, abs=1e-6)
+    assert [lab for _, _, lab in truth if lab != "idle"] == ["wave", "salute"]
+    assert all(b <= c + 1e-6 for (_, b, _), (c, _, _) in zip(truth, truth[1:]))  # in order, no overlap
+    # Continuous across the seams between takes: the joints move there no more than while standing idle.
+    from sim.motion.gestures import perform
+
+    n1 = perform(person, "wave", 0).num_frames
+    n2 = perform(person, "salute", 0).num_frames
+    step = np.linalg.norm(np.diff(rec.joints, axis=0), axis=-1).max(axis=1)
+    assert step[n1 - 1] < 0.03 and step[n1 + n2 - 1] < 0.03
+
+
+def test_sessions_are_planned_deterministically(tmp_path):
+    (tmp_path / "r.npz").write_bytes(b"")
+    cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=2, deploy_takes=2)
+    a, b = plan_sessions(cfg), plan_sessions(cfg)
+    assert a == b and len(a) == 4 and len({s.session_id for s in a}) == 4
+    assert all(sorted(s.gestures) == sorted(ALL_CLASSES) for s in a)
+    assert a[0].gestures != a[1].gestures and all(2.0 <= s.distance_m <= 2.5 for s in a)
 
 
 def test_table4_layout_has_ours_and_the_paper_side_by_side():
     m = lambda a, f, o, n: {"clips": 40, "accuracy": a, "macro_f1": f, "original_accuracy": o, "new_accuracy": n}  # noqa: E731
     results = {
-        "test": {"base": m(0.7, 0.6, 1.0, 0.0), "fine_tuned": m(0.9, 0.85, 0.95, float(np.float64(0.8)))},
-        "counts": {"trials": 100, "segments": 30, "clips_proposed": 90, "clips_kept": 25, "labels_rejected": 2,
-                   "pseudo_clips": 23, "pseudo_windows": 180},
+        "test": {"base": m(0.7, 0.6, 1.0, 0.0), "fine_tuned": m(0.9, 0.85, 0.95, 0.8)},
+        "counts": {"sessions": 10, "session_seconds": 480.0, "segments": 30, "clips_proposed": 90, "clips_kept": 25,
+                   "labels_rejected": 2, "pseudo_clips": 23, "pseudo_windows": 180},
         "config": {"min_clip_s": 3.0},
         "gate": {"passed": True, "reasons": []},
     }
@@ -30,4 +62,5 @@ def test_table4_layout_has_ours_and_the_paper_side_by_side():
     assert "| New 3-class clip accuracy | - | 80.0 | - | - | 67.6 | - |" in text
     assert "| Original 7-class clip accuracy | 100.0 | 95.0 | -5.0 | 98.5 | 98.5 | +0.0 |" in text
     assert "90 single-action clips proposed, 25 kept" in text and "(paper: 271 -> 71)" in text
+    assert "10 deployment sessions (480 s) -> 30 uncertain segments" in text
     assert PAPER_TABLE4["macro_f1"] == (56.7, 88.5)
