@@ -173,7 +173,7 @@ def _d(rng: np.random.Generator, tempo: float, lo: float, hi: float) -> float:
 
 
 def _wave_durations(p: Participant, rng, tempo):
-    hz = p.style["wave_hz"] * rng.uniform(0.9, 1.1) * tempo ** 0.5
+    hz = float(np.clip(p.style["wave_hz"] * rng.uniform(0.9, 1.1) * tempo ** 0.5, 1.1, 2.9))
     cycles = rng.uniform(2.5, 5.0)
     return _d(rng, tempo, 0.45, 0.7), cycles / hz, _d(rng, tempo, 0.05, 0.25), _d(rng, tempo, 0.45, 0.7), {"hz": hz, "cycles": cycles}
 
@@ -184,6 +184,7 @@ def _wave(k: _Take) -> None:
         "forearm": ([0.25, 0.35, 0.55], 0.13, 0.35),
         "arm": ([0.20, 0.40, 0.80], 0.20, 0.25),
         "wrist": ([0.32, 0.25, 0.42], 0.035, 0.65),
+        "low": ([0.45, 0.22, 0.28], 0.09, 0.45),
     }[style]
     offset = np.array([base[0], m * base[1], base[2] + 0.25 * (amp - 1.0)]) + k.jitter(0.04)
     osc = k.stroke_osc(k.style["hz"], k.style["cycles"])
@@ -288,7 +289,8 @@ def _thumbs_durations(p: Participant, rng, tempo):
 def _thumbs_up(k: _Take) -> None:
     sides = (LEFT, RIGHT) if k.style["thumbs"] == "two" else (k.side,)
     pump = bump(ramp(k.t, k.timing.stroke, k.timing.hold))[:, None]
-    offset = np.array([0.45 + 0.1 * (k.amplitude - 1.0), 0.18, -0.40]) + k.jitter(0.05)
+    height = -0.40 if k.style["thumbs_height"] == "chest" else -0.12
+    offset = np.array([0.45 + 0.1 * (k.amplitude - 1.0), 0.18, height]) + k.jitter(0.05)
     for side in sides:
         m = SIDE_SIGN[side]
         target = k.from_shoulder(side, offset * np.array([1.0, -m, 1.0])) + k.arm * pump * np.array([0.06, 0.0, 0.03])

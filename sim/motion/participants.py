@@ -124,6 +124,11 @@ class Participant:
         style["stop_hands"] = 2 if rng.random() < 0.2 else 1
         # Personal gesture space: some people gesture further out, higher or wider than others.
         style["space_bias"] = [round(float(b), 4) for b in rng.normal(0.0, [0.04, 0.03, 0.04])]
+        if rng.random() < 0.2:
+            style["wave"] = "low"                 # a casual wave at shoulder height
+        style["thumbs_height"] = "shoulder" if rng.random() < 0.25 else "chest"
+        if rng.random() < 0.12 and posture["rest_arms"] != "arms_crossed":
+            posture["rest_arms"] = "hands_on_hips"
         return cls(
             participant_id=participant_id, pool=pool, seed=int(seed), stature_m=stature,
             handedness=handedness or drawn_hand,

@@ -32,6 +32,9 @@ def rest_arm(body: Body, habit: str, side: int) -> tuple[np.ndarray, np.ndarray,
     if habit == "clasp_back":
         return (np.array([-0.075 * h, m * 0.03 * h, -(body.lumbar + body.thorax + body.upper_trunk) + 0.02 * h]),
                 np.array([-0.2, -m * 0.5, -0.8]), np.array([0.5, -m * 0.8, 0.0]), 0.0)
+    if habit == "hands_on_hips":   # akimbo: hands on the iliac crest, elbows out
+        return (np.array([0.01 * h, m * (body.hip_half + 0.045 * h), -(body.thorax + body.upper_trunk) + 0.02 * h]),
+                np.array([0.6, -m * 0.3, -0.75]), np.array([0.0, -m, 0.3]), 0.0)
     if habit == "arms_crossed":   # forearms folded across the lower chest, the right one in front
         front = 0.02 * h if side == RIGHT else 0.0
         return (np.array([0.08 * h + front, -m * 0.072 * h, -0.165 * h + 0.5 * front]),
@@ -71,7 +74,7 @@ def idle_layer(participant: Participant, body: Body, t: np.ndarray, rng: np.rand
         pose.hand_dir[:, side] = along
         pose.palm_normal[:, side] = palm
         pose.hand_follow[:, side] = follow
-        pose.swivel[:, side] = 0.1 + 0.5 * posture["elbow_out"]
+        pose.swivel[:, side] = 0.1 + 0.5 * posture["elbow_out"] + (1.0 if posture["rest_arms"] == "hands_on_hips" else 0.0)
         finger_noise = np.radians(3.0) * np.stack([smooth_noise(rng, t, 0.5, 3) for _ in range(20)], -1)
         pose.fingers[:, side] = SHAPES["relaxed"] + finger_noise
     return pose

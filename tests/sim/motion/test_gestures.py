@@ -142,7 +142,9 @@ def test_wave_oscillates_laterally_at_1_to_3_hz_palm_out():
         hand_y = _hand(stroke, side)[:, 12, 1] - 0.5 * (stroke[:, 5, 1] + stroke[:, 6, 1])
         assert 1.0 <= _dominant_hz(hand_y, rec.fps) <= 3.0
         assert np.ptp(wrist_y) > 0.01 and np.ptp(hand_y) > 0.04
-        assert np.all(stroke[:, _index(side, 9, 10), 2] > stroke[:, _index(side, 5, 6), 2])  # hand raised
+        hand = _hand(stroke, side)
+        assert np.all(hand[:, 12, 2] > stroke[:, _index(side, 5, 6), 2] + 0.1)             # hand raised ...
+        assert np.all(stroke[:, _index(side, 9, 10), 2] > stroke[:, _index(side, 7, 8), 2])  # ... above the elbow
         assert np.median(_palm_normal(_hand(stroke, side), side)[:, 0]) > 0.5                # palm toward the viewer
 
 
