@@ -10,7 +10,9 @@ Rules (paper §3.2, Table 7; PROTOCOLS.md "Controller"):
   before the gesture comes;
 - the uncertainty score u is never read.
 Beyond the paper, as safety backstops that only ever HALT: base motion stops when a person is
-measured inside ``proximity_halt_m`` or when the approached person leaves the view.
+measured inside ``proximity_halt_m`` or when the approached person leaves the view. And a
+confident unavailability cue (phone call, occupied) from the person being approached turns the
+approach into WAIT at once: "unavailability cues cause the robot to wait or maintain distance".
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ class ConservativeParams:
     proximity_halt_m: float = 0.9               # HALT base motion if anyone is measured closer than this
     halt_on_target_lost: bool = True            # HALT an approach whose person left the view
     act_while_busy: bool = False                # start a new behaviour while one is running (HALT always may)
+    wait_interrupts_approach: bool = True       # the approached person's confident phone call / occupied stops the approach
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "class_thresholds", dict(self.class_thresholds))
@@ -81,7 +84,7 @@ class ConservativeParams:
             )
         if isinstance(self.smoothing_windows, bool) or not isinstance(self.smoothing_windows, int) or self.smoothing_windows < 1:
             raise ConservativeParamsError(f"smoothing_windows: expected an integer >= 1, got {self.smoothing_windows!r}")
-        for name in ("halt_on_target_lost", "act_while_busy"):
+        for name in ("halt_on_target_lost", "act_while_busy", "wait_interrupts_approach"):
             if not isinstance(getattr(self, name), bool):
                 raise ConservativeParamsError(f"{name}: expected true or false, got {getattr(self, name)!r}")
 
@@ -215,6 +218,9 @@ class ConservativePolicy:
             halt = self._backstop(obs, now)
             if halt is not None:
                 return halt
+            wait = self._interrupt_approach(obs, now, fresh)
+            if wait is not None:
+                return wait
         return self._act(obs, now, fresh)
 
     # --- memory ------------------------------------------------------------------------------
@@ -298,6 +304,17 @@ class ConservativePolicy:
                 return self._halt(obs, now, self._approach_track, "approached person lost")
         return None
 
+    def _interrupt_approach(self, obs: GreeterObservation, now: float, fresh: dict[int, _Reading]) -> Command | None:
+        """WAIT at once when the person being approached confidently signals unavailability."""
+        if not self.params.wait_interrupts_approach or obs.robot.behavior not in APPROACHING_BEHAVIORS:
+            return None
+        r = fresh.get(self._approach_track) if self._approach_track is not None else None
+        if r is None or not r.confident or BEHAVIOR_MAP[r.label][0] != Behavior.WAIT:
+            return None
+        p = obs.person(self._approach_track)
+        return self._issue(Command(Behavior.WAIT, now, self._approach_track, p.distance if p else float("nan"),
+                                   reason=f"{r.label} p={r.confidence:.2f} interrupts the approach"))
+
     def _act(self, obs: GreeterObservation, now: float, fresh: dict[int, _Reading]) -> Command | None:
         """The mapped behaviour for the target's fresh confident gesture, when every gate allows it."""
         params = self.params
@@ -328,6 +345,6 @@ class ConservativePolicy:
         self._last_action_t = command.t
         if command.behavior in APPROACHING_BEHAVIORS:
             self._approach_track = command.track_id
-        elif command.behavior == Behavior.HALT:
+        elif command.behavior in (Behavior.HALT, Behavior.WAIT):
             self._approach_track = None
         return command

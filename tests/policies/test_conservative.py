@@ -214,6 +214,29 @@ def test_an_approach_halts_when_its_person_leaves_the_view():
     assert policy.decide(_obs(1.0, [], target=None, robot=moving), 1.0).behavior == Behavior.HALT
 
 
+@pytest.mark.parametrize("label", ["phone_call", "occupied"])
+def test_unavailability_from_the_approached_person_turns_the_approach_into_wait(label):
+    policy = ConservativePolicy()
+    assert _decide(policy, 0.0, "come", 0.9).behavior == Behavior.APPROACH
+    moving = RobotState(1.0, busy=True, moving=True, behavior=Behavior.APPROACH)
+    cmd = _decide(policy, 1.0, label, 0.85, robot=moving)
+    assert cmd.behavior == Behavior.WAIT and "interrupts" in cmd.reason
+    assert _decide(ConservativePolicy(), 0.0, "come", 0.9) is not None
+    off = ConservativePolicy(ConservativeParams(wait_interrupts_approach=False))
+    _decide(off, 0.0, "come", 0.9)
+    assert _decide(off, 1.0, label, 0.85, robot=moving) is None
+
+
+def test_unconfident_or_bystander_unavailability_does_not_interrupt():
+    policy = ConservativePolicy()
+    _decide(policy, 0.0, "come", 0.9)
+    moving = RobotState(1.0, busy=True, moving=True, behavior=Behavior.APPROACH)
+    assert _decide(policy, 1.0, "phone_call", 0.6, robot=moving) is None
+    bystander = _person(4, _pred(4, "occupied", 0.95, 1.3))
+    target = _person(0, _pred(0, "come", 0.9, 1.3))
+    assert policy.decide(_obs(1.3, [target, bystander], robot=moving), 1.3) is None
+
+
 def test_smoothing_needs_several_confident_windows():
     policy = ConservativePolicy(ConservativeParams(smoothing_windows=3))
     assert _decide(policy, 0.00, "come", 0.3) is None
@@ -289,8 +312,8 @@ class _ToyRobot:
             self.moving_until = self.busy_until = cmd.t
         elif cmd.behavior in APPROACHING_BEHAVIORS:
             self.moving_until, self.busy_until = cmd.t + 1.5, cmd.t + 2.5
-        else:
-            self.busy_until = cmd.t + 1.0
+        else:  # gestures in place; WAIT also stops the base
+            self.moving_until, self.busy_until = min(self.moving_until, cmd.t), cmd.t + 1.0
 
     def state(self, t):
         return RobotState(t, busy=t < self.busy_until, moving=t < self.moving_until, behavior=self.behavior)
@@ -299,8 +322,9 @@ class _ToyRobot:
 _slot = st.fixed_dictionaries({
     "present": st.booleans(),                        # detector miss / person leaving when False
     "new_pred": st.booleans(),
-    "label": st.sampled_from(ALL_CLASSES),
-    "conf": st.one_of(st.floats(0.0, 1.0), st.sampled_from([0.0, 0.6999, 0.7, 1.0])),
+    # Biased toward the safety-relevant pair (stop, and gestures that approach) and confident values.
+    "label": st.one_of(st.sampled_from(["stop", "come", "handshake", "idle"]), st.sampled_from(ALL_CLASSES)),
+    "conf": st.one_of(st.floats(0.7, 1.0), st.floats(0.0, 1.0), st.sampled_from([0.0, 0.6999, 0.7, 1.0])),
     "face": st.booleans(),
     "distance": st.one_of(st.floats(0.2, 5.0), st.just(float("nan"))),
     "switch": st.integers(0, 15).map(lambda v: v == 0),  # track switch: the slot gets a new id
@@ -330,6 +354,7 @@ def _run_stream(params, steps, u_override=None):
     people: dict[int, PersonState] = {}
     latest_confident: dict[int, str] = {}
     engage_since: dict[int, float] = {}
+    approach_track = None
     last_stop_t, last_cmd = -math.inf, None
     commands = []
     frame = 0
@@ -385,6 +410,11 @@ def _run_stream(params, steps, u_override=None):
                 close = any(math.isfinite(p.distance) and p.distance < params.proximity_halt_m for p in people.values())
                 assert new_stop or (active and visible_stop) or (state.moving and (close or state.behavior in APPROACHING_BEHAVIORS)), \
                     "HALT without a confident stop or a safety reason"
+            elif cmd.behavior == Behavior.WAIT and state.moving and state.behavior in APPROACHING_BEHAVIORS:
+                # an approach interrupted by the approached person's confident unavailability cue
+                assert cmd.track_id == approach_track and approach_track in fresh
+                pred = fresh[approach_track]
+                assert confident(pred) and BEHAVIOR_MAP[pred.label][0] == Behavior.WAIT
             else:
                 # never below threshold, only on a fresh prediction of the target, mapped behaviour
                 assert cmd.track_id == target and target in fresh
@@ -409,6 +439,10 @@ def _run_stream(params, steps, u_override=None):
         if cmd is not None:
             robot.execute(cmd)
             last_cmd = cmd
+            if cmd.behavior in APPROACHING_BEHAVIORS:
+                approach_track = cmd.track_id
+            elif cmd.behavior in (Behavior.HALT, Behavior.WAIT):
+                approach_track = None
         commands.append(None if cmd is None else (cmd.behavior, cmd.track_id, cmd.t))
     return commands
 
