@@ -1,7 +1,7 @@
 """``python -m policies.tune``: search the conservative controller's parameters on fast mode.
 
 Every candidate (behaviour threshold, per-class thresholds, cooldown, temporal smoothing, stop
-memory, and with ``--search-face`` the face-presence hysteresis) runs the conservative policy
+memory, engage dwell, and with ``--search-face`` the face-presence hysteresis) runs the conservative policy
 over every recorded trial of each pool's traces in ``SocioGesture/GreeterParams-v0`` (fast
 mode). The search is seeded random sampling followed by local perturbation of the best
 candidates. It reports the behaviour-success / safety front (candidates no other beats on
@@ -51,6 +51,7 @@ class TuneConfig:
     cooldown_range: tuple[float, float] = (0.0, 8.0)
     smoothing_max: int = 4
     stop_memory_range: tuple[float, float] = (0.0, 6.0)
+    dwell_range: tuple[float, float] = (0.0, 4.0)
 
     def __post_init__(self):
         if self.budget < 1:
@@ -79,7 +80,8 @@ class Candidate:
                 "violations": self.violations, "threshold": self.params.threshold,
                 "class_thresholds": json.dumps(self.params.class_thresholds, sort_keys=True),
                 "cooldown_s": self.params.cooldown_s, "smoothing_windows": self.params.smoothing_windows,
-                "stop_memory_s": self.params.stop_memory_s, "face_on": self.face[0], "face_off": self.face[1],
+                "stop_memory_s": self.params.stop_memory_s, "engage_dwell_s": self.params.engage_dwell_s,
+                "face_on": self.face[0], "face_off": self.face[1],
                 **{f"{pool}_success": round(r["success_rate"], 4) for pool, r in self.per_pool.items()}}
 
 
@@ -146,6 +148,7 @@ def sample_params(rng: np.random.Generator, config: TuneConfig, classes: tuple[s
         cooldown_s=round(float(rng.uniform(*config.cooldown_range)), 3),
         smoothing_windows=int(rng.integers(1, config.smoothing_max + 1)),
         stop_memory_s=round(float(rng.uniform(*config.stop_memory_range)), 3),
+        engage_dwell_s=round(float(rng.uniform(*config.dwell_range)), 3),
     )
     return params, _sample_face(rng, config)
 
@@ -166,8 +169,11 @@ def perturb(rng: np.random.Generator, params: ConservativeParams, face: tuple[fl
         if rng.random() < 0.3:
             thresholds[c] = float(np.clip(thresholds[c] + rng.normal(0.0, scale), lo, hi))
     cooldown, stop_memory, smoothing = params.cooldown_s, params.stop_memory_s, params.smoothing_windows
+    dwell = params.engage_dwell_s
     if rng.random() < 0.3:
         cooldown = float(np.clip(cooldown + rng.normal(0.0, 1.0), *config.cooldown_range))
+    if rng.random() < 0.3:
+        dwell = float(np.clip(dwell + rng.normal(0.0, 0.5), *config.dwell_range))
     if rng.random() < 0.3:
         stop_memory = float(np.clip(stop_memory + rng.normal(0.0, 1.0), *config.stop_memory_range))
     if rng.random() < 0.2:
@@ -176,7 +182,8 @@ def perturb(rng: np.random.Generator, params: ConservativeParams, face: tuple[fl
         on = float(np.clip(face[0] + rng.normal(0.0, scale), 0.3, 0.9))
         face = (round(on, 4), round(float(np.clip(face[1] + rng.normal(0.0, scale), 0.1, on)), 4))
     new = replace(params, class_thresholds={c: round(v, 4) for c, v in thresholds.items()},
-                  cooldown_s=round(cooldown, 3), stop_memory_s=round(stop_memory, 3), smoothing_windows=smoothing)
+                  cooldown_s=round(cooldown, 3), stop_memory_s=round(stop_memory, 3), smoothing_windows=smoothing,
+                  engage_dwell_s=round(dwell, 3))
     return new, face
 
 

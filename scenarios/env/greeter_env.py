@@ -187,6 +187,7 @@ PARAMS: tuple[tuple[str, float, float], ...] = (
     ("cooldown_s", 0.0, 10.0),
     ("smoothing_windows", 1.0, 5.0),      # rounded to an integer
     ("stop_memory_s", 0.0, 10.0),
+    ("engage_dwell_s", 0.0, 5.0),         # face-gated classes act after this long of confident facing evidence
     ("face_on", 0.0, 1.0),                # perception's face-presence hysteresis (fast mode replays it)
     ("face_off", 0.0, 1.0),               # clipped to at most face_on
 )
@@ -212,6 +213,7 @@ def params_from_action(action, classes: tuple[str, ...]):
         cooldown_s=round(named["cooldown_s"], 3),
         smoothing_windows=int(round(named["smoothing_windows"])),
         stop_memory_s=round(named["stop_memory_s"], 3),
+        engage_dwell_s=round(named["engage_dwell_s"], 3),
     )
     face_on = round(named["face_on"], 4)
     return params, (face_on, min(round(named["face_off"], 4), face_on))
@@ -220,7 +222,8 @@ def params_from_action(action, classes: tuple[str, ...]):
 def action_from_params(params, face: tuple[float, float], classes: tuple[str, ...]) -> np.ndarray:
     """The GreeterParams-v0 action vector of a ConservativeParams and face hysteresis."""
     values = {"cooldown_s": params.cooldown_s, "smoothing_windows": params.smoothing_windows,
-              "stop_memory_s": params.stop_memory_s, "face_on": face[0], "face_off": face[1]}
+              "stop_memory_s": params.stop_memory_s, "engage_dwell_s": params.engage_dwell_s,
+              "face_on": face[0], "face_off": face[1]}
     head = (np.array([values[name] for name, _, _ in PARAMS]) - _LOW) / _SPAN
     tail = [params.threshold_for(c) for c in classes]
     return np.clip(np.concatenate([head, tail]), 0.0, 1.0).astype(np.float32)
