@@ -98,7 +98,10 @@ class _Take:
         p = self.pose
         if target is not None:
             target = np.broadcast_to(np.asarray(target, dtype=np.float64), p.wrist_target[:, side].shape)
-            path = target + (0.0 if via is None else bump(e)[:, None] * np.asarray(via))
+            via = np.zeros(3) if via is None else np.asarray(via, dtype=np.float64)
+            if p.wrist_target[0, side, 0] < 0.0:   # hands behind the back come round the side, not through the body
+                via = via + self.arm * np.array([0.0, SIDE_SIGN[side] * 0.3, 0.0])
+            path = target + bump(e)[:, None] * via
             # A held hand is never perfectly still: slow drift of a few millimetres.
             drift = 0.5 * self.participant.micro["hand_jitter_m"] * np.stack([smooth_noise(self.rng, self.t, 0.8) for _ in range(3)], -1)
             p.wrist_target[:, side] = _blend(p.wrist_target[:, side], path + drift, e)
