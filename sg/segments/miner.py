@@ -1,11 +1,15 @@
 """Online mining of uncertain segments (paper Eq. 3, u > 0.3) into a :class:`SegmentStore`.
 
 Call :meth:`SegmentMiner.add_frame` with every camera frame and :meth:`SegmentMiner.observe`
-with every classified window. Uncertain windows of one track merge while they overlap; the
-merged segment's RGB clip (from ``pre_roll_s`` before its first window to ``post_roll_s``
-after its last) is streamed to a temporary video file as frames arrive, so memory holds only
-a short ring buffer. A segment closes, and is committed atomically, once no later window of
-that track can overlap it any more, when it reaches ``max_segment_s``, or on :meth:`flush`.
+with every classified window (confident ones too). Uncertain windows of one track merge while
+they overlap; the merged segment's RGB clip (from ``pre_roll_s`` before its first window to
+``post_roll_s`` after its last) is streamed to a temporary video file as frames arrive, so
+memory holds only a short ring buffer. Its skeleton sequence covers the same span as the clip,
+built from every window of the track observed inside it, so a labeller's clip boundaries cut
+skeleton frames as well as video. ``Segment.t_start``/``t_end`` are the uncertain span; the
+clip span is in ``meta["clip_t0"]``/``meta["clip_t1"]``. A segment closes, and is committed
+atomically, once no later window of that track can overlap it any more, when it reaches
+``max_segment_s``, or on :meth:`flush`.
 Mining never stops the robot: a failed write (e.g. a full disk) is logged and counted.
 """
 
@@ -31,8 +35,9 @@ class _OpenSegment:
     t_end: float
     clip: ClipWriter
     last_written_t: float
-    windows: list[Window] = field(default_factory=list)
+    windows: list[Window] = field(default_factory=list)       # the uncertain windows merged into the segment
     predictions: list[Prediction] = field(default_factory=list)
+    context: list[Window] = field(default_factory=list)       # other windows of the track inside the clip
     window_span: float = 0.0
 
 
@@ -77,6 +82,7 @@ class SegmentMiner:
         self._buffer_s = self.pre_roll_s + 1.0
         self._frames: collections.deque[Frame] = collections.deque()
         self._open: dict[int, _OpenSegment] = {}
+        self._recent: dict[int, collections.deque[Window]] = {}
         self._seq = 0
         self._seen = self._mined = self._written = self._failed = 0
         self.records: list[SegmentRecord] = []  # segments committed by this miner, in order
@@ -91,6 +97,7 @@ class SegmentMiner:
             # The clock went backwards (a new session, a reset sim): what is open belongs to the old clock.
             self.flush()
             self._frames.clear()
+            self._recent.clear()
         self._frames.append(frame)
         while self._frames and self._frames[0].t < frame.t - self._buffer_s:
             self._frames.popleft()
@@ -108,13 +115,16 @@ class SegmentMiner:
                 f"{prediction.track_id}"
             )
         self._seen += 1
-        if not prediction.u > self.threshold:
-            return
-        self._mined += 1
         span = (window.body.shape[0] - 1) * self._frame_dt()
         w_start, w_end = window.t_end - span, window.t_end
-        self._buffer_s = max(self._buffer_s, self.pre_roll_s + span + 0.5)
+        self._remember(window, span)
         seg = self._open.get(window.track_id)
+        if not prediction.u > self.threshold:
+            if seg is not None:
+                seg.context.append(window)  # the skeleton covers the clip's post-roll too
+            return
+        self._mined += 1
+        self._buffer_s = max(self._buffer_s, self.pre_roll_s + span + 0.5)
         if seg is not None and w_start > seg.t_end + 1e-6:
             self._close(seg)
             seg = None
@@ -128,6 +138,14 @@ class SegmentMiner:
         seg.windows.append(window)
         seg.predictions.append(prediction)
 
+    def _remember(self, window: Window, span: float) -> None:
+        """Keep each track's recent windows, so a new segment's skeleton covers its clip's pre-roll."""
+        recent = self._recent.setdefault(window.track_id, collections.deque())
+        recent.append(window)
+        horizon = window.t_end - (self.pre_roll_s + span + 1e-6)
+        while recent and recent[0].t_end < horizon:
+            recent.popleft()
+
     def flush(self, now: float | None = None) -> list[SegmentRecord]:
         """Close and write every open segment (frames after ``now`` are not waited for); returns them."""
         del now  # open clips already hold every frame received; nothing later is awaited
@@ -140,6 +158,7 @@ class SegmentMiner:
         """Flush open segments and drop the frame buffer."""
         self.flush()
         self._frames.clear()
+        self._recent.clear()
 
     @property
     def stats(self) -> MinerStats:
@@ -175,6 +194,7 @@ class SegmentMiner:
             self._failed += 1
             log.warning("segment %s not recorded: %s", segment_id, e)
             return None
+        seg.context.extend(w for w in self._recent.get(track_id, ()) if w.t_end >= clip_from)
         self._open[track_id] = seg
         return seg
 
@@ -200,19 +220,23 @@ class SegmentMiner:
     def _build_segment(self, seg: _OpenSegment) -> Segment:
         """Merge the overlapping windows into one per-frame skeleton sequence."""
         dt = self._frame_dt()
-        order = np.argsort([w.t_end for w in seg.windows], kind="stable")
+        clip_t = seg.clip.times
+        lo = (clip_t[0] if clip_t else seg.t_start) - 0.5 * dt
+        hi = (clip_t[-1] if clip_t else seg.t_end) + 0.5 * dt
+        windows = {id(w): w for w in seg.windows + seg.context}  # a window may be both, keep it once
+        order = sorted(windows.values(), key=lambda w: w.t_end)
         body, hands, face, times = [], [], [], []
-        for i in order:
-            w = seg.windows[i]
+        for w in order:
             t = w.t_end - dt * np.arange(w.body.shape[0] - 1, -1, -1)
-            new = t > (times[-1] + 0.5 * dt) if times else np.ones(len(t), bool)
+            new = (t >= lo) & (t <= hi)
+            if times:
+                new &= t > times[-1] + 0.5 * dt
             body.extend(w.body[new])
             hands.extend(w.hands[new])
             face.extend(w.face[new])
             times.extend(t[new].tolist())
         preds = seg.predictions
         worst = int(np.argmax([p.u for p in preds]))
-        clip_t = seg.clip.times
         meta = {
             "session": self.session,
             "clip_t0": clip_t[0] if clip_t else seg.t_start,
@@ -229,8 +253,8 @@ class SegmentMiner:
         return Segment(
             segment_id=seg.clip.path.stem,
             track_id=seg.track_id,
-            t_start=float(times[0]),
-            t_end=float(times[-1]),
+            t_start=float(seg.t_start),
+            t_end=float(seg.t_end),
             body=np.asarray(body, np.float32),
             hands=np.asarray(hands, np.float32),
             face=np.asarray(face, np.float32),

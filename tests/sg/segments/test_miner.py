@@ -58,10 +58,12 @@ def test_overlapping_uncertain_windows_merge_into_one_segment_per_track(tmp_path
     recs = sorted(miner.records, key=lambda r: r.track_id)
     assert [r.track_id for r in recs] == [1, 2]
     r1 = recs[0]
-    # Skeleton: frames 16..63 exactly once each, in order.
+    # Skeleton: every frame of the clip span that some window of the track covered, once each, in order:
+    # the clip starts 0.5 s (15 frames) before frame 16; the last window seen before the segment closed
+    # (at frame 63 + 16) ends at frame 71.
     seg = store.load(r1.segment_id)
-    np.testing.assert_array_equal(seg.body[:, 0, 0], np.arange(16, 64))
-    np.testing.assert_allclose(seg.frames_t, np.arange(16, 64) / FPS, atol=1e-9)
+    np.testing.assert_array_equal(seg.body[:, 0, 0], np.arange(1, 72))
+    np.testing.assert_allclose(seg.frames_t, np.arange(1, 72) / FPS, atol=1e-9)
     assert r1.t_start == pytest.approx(16 / FPS) and r1.t_end == pytest.approx(63 / FPS)
     assert len(r1.predictions) == 5 and r1.model_version == "v1" and r1.session == "sess"
     assert r1.u == pytest.approx(0.3 + 63 / 1000)  # max over merged windows, with that window's terms
@@ -87,7 +89,9 @@ def test_non_overlapping_bursts_make_separate_segments_and_flush_closes_open_one
     assert len(miner.records) == 2
     flushed = miner.flush(now=144 / FPS)
     assert len(flushed) == 1 and flushed[0].t_end == pytest.approx(143 / FPS)
-    assert [store.load(r.segment_id).body.shape[0] for r in miner.records] == [16, 16, 16]
+    # Each skeleton spans its clip: 15 pre-roll frames + the window + the windows seen before closing.
+    assert [store.load(r.segment_id).body.shape[0] for r in miner.records] == [39, 39, 31]
+    assert [r.t_end - r.t_start for r in miner.records] == pytest.approx([15 / FPS] * 3)  # the uncertain span
     assert len({r.segment_id for r in miner.records}) == 3
     assert all(r.ok for r in store.records())
 
