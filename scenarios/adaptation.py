@@ -75,6 +75,7 @@ class AdaptationProtocolConfig:
     jitter_s: float = 0.3
     reviewer_accuracy: float = 1.0
     min_clip_s: float = MIN_CLIP_S
+    context_s: float = 1.5    # video (and skeleton) kept before and after each uncertain span
     epochs: int = 50
     lr: float = 0.005
     freeze_epochs: int = 5
@@ -182,13 +183,13 @@ def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
 _WORKER: dict = {}
 
 
-def _init_session_worker(base: str, sensing: str, store_dir: str, threads: int) -> None:
+def _init_session_worker(base: str, sensing: str, store_dir: str, context_s: float, threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)
     recognizer = load_recognizer(base)
     _WORKER.update(loop=make_closed_loop(recognizer, sensing=sensing), store=SegmentStore(store_dir),
-                   version=str(recognizer.version))
+                   version=str(recognizer.version), context_s=context_s)
 
 
 def _run_session(session: Session) -> dict:
@@ -203,7 +204,8 @@ def _run_session(session: Session) -> dict:
     world, stack = loop.world, loop.stack
     world.reset([PersonSpec(recording=rec, distance=session.distance_m, bearing=0.0, facing=0.0)], seed=session.seed)
     stack.reset()
-    miner = SegmentMiner(store, model_version=_WORKER["version"], session=session.session_id)
+    miner = SegmentMiner(store, pre_roll_s=_WORKER["context_s"], post_roll_s=_WORKER["context_s"],
+                         model_version=_WORKER["version"], session=session.session_id)
     frames = int(round(rec.duration * float(getattr(getattr(world, "config", None), "fps", 30.0))))
     for _ in range(frames):
         frame = world.camera.read()
@@ -228,7 +230,7 @@ def run_sessions(config: "AdaptationProtocolConfig", sessions: Sequence[Session]
     bar = tqdm(total=len(sessions), desc="deployment sessions", unit="session", disable=not progress)
     rows = []
     if config.workers == 1:
-        _init_session_worker(config.base, config.sensing, str(store_dir), max(1, os.cpu_count() or 1))
+        _init_session_worker(config.base, config.sensing, str(store_dir), config.context_s, max(1, os.cpu_count() or 1))
         try:
             for s in sessions:
                 rows.append(_run_session(s))
@@ -239,7 +241,7 @@ def run_sessions(config: "AdaptationProtocolConfig", sessions: Sequence[Session]
             _WORKER.clear()
     else:
         with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn"), initializer=_init_session_worker,
-                                 initargs=(config.base, config.sensing, str(store_dir), 1)) as ex:
+                                 initargs=(config.base, config.sensing, str(store_dir), config.context_s, 1)) as ex:
             for row in ex.map(_run_session, sessions):
                 rows.append(row)
                 bar.update(1)
@@ -394,7 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jitter", type=float, default=0.3, help="oracle labeler: std of clip-boundary jitter, seconds")
     p.add_argument("--reviewer-accuracy", type=float, default=1.0,
                    help="automatic reviewer: probability of judging a label correctly")
-    p.add_argument("--min-clip-s", type=float, default=MIN_CLIP_S, help="drop pseudo-label clips shorter than this")
+    p.add_argument("--min-clip-s", type=float, default=MIN_CLIP_S, help="drop pseudo-label clips shorter than this (paper: 3 s)")
+    p.add_argument("--context-s", type=float, default=1.5,
+                   help="seconds of video and skeleton the miner keeps before and after each uncertain span, so the "
+                        "labeller sees whole gestures (the miner's pre/post roll)")
     p.add_argument("--epochs", type=int, default=50, help="fine-tuning epochs (paper: 50)")
     p.add_argument("--lr", type=float, default=0.005, help="fine-tuning learning rate (paper: 0.005)")
     p.add_argument("--freeze-epochs", type=int, default=5, help="epochs with the backbone frozen (paper: 5)")
@@ -415,7 +420,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             base=args.base, rehearsal=args.rehearsal, participants=args.participants, deploy_takes=args.deploy_takes,
             test_takes=args.test_takes, sensing=args.sensing, seed=args.seed, workers=args.workers,
             wrong_label_rate=args.wrong_label_rate, jitter_s=args.jitter, reviewer_accuracy=args.reviewer_accuracy,
-            min_clip_s=args.min_clip_s, epochs=args.epochs, lr=args.lr, freeze_epochs=args.freeze_epochs,
+            min_clip_s=args.min_clip_s, context_s=args.context_s, epochs=args.epochs, lr=args.lr, freeze_epochs=args.freeze_epochs,
             batch_size=args.batch_size, out=args.out, install=args.install)
         folder, results = run(config, progress=not args.no_progress)
     except (ProtocolError, CheckpointMissing, AdaptationError, SegmentStoreError, ValueError) as e:
