@@ -129,7 +129,11 @@ def _run_jobs(jobs: list[dict], workers: int, use_ray: bool, progress: bool) -> 
         remote = ray.remote(num_cpus=jobs[0]["threads"])(_fold_job)
         return ray.get([remote.remote(j) for j in jobs])
     if workers <= 1:
-        return [_fold_job(j) for j in jobs]
+        before = torch.get_num_threads()
+        try:
+            return [_fold_job(j) for j in jobs]
+        finally:
+            torch.set_num_threads(before)
     results = []
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         futures = [pool.submit(_fold_job, j) for j in jobs]
@@ -175,8 +179,13 @@ def markdown_table(table: dict) -> str:
 
 def loso(dataset: WindowDataset, config, out_dir: str | os.PathLike, *, modes: Sequence[str] = TRAINING_MODES,
          subjects: Sequence[str] | None = None, realizations: int = 3, seed: int = 0, workers: int | None = None,
-         use_ray: bool = False, progress: bool = True) -> dict:
-    """Leave-one-subject-out P1 for each training mode; writes loso.json and loso.md in ``out_dir``."""
+         threads: int | None = None, use_ray: bool = False, progress: bool = True) -> dict:
+    """Leave-one-subject-out P1 for each training mode; writes loso.json and loso.md in ``out_dir``.
+
+    Jobs (mode x held-out subject) run in ``workers`` processes (default: one per CPU core) with
+    ``threads`` torch threads each (default: cores / workers), or as Ray tasks with ``use_ray``.
+    A fold whose model already exists in ``out_dir`` is evaluated without retraining.
+    """
     from sg.train import select_classes
 
     out = Path(out_dir)
@@ -195,7 +204,7 @@ def loso(dataset: WindowDataset, config, out_dir: str | os.PathLike, *, modes: S
     cpus = os.cpu_count() or 1
     n_jobs = len(subjects) * len(modes)
     workers = workers or min(n_jobs, cpus)
-    threads = max(1, cpus // max(1, workers))
+    threads = threads or max(1, cpus // max(1, workers))
     jobs = [{"mode": m, "subject": s, "data": str(data_path), "config": replace(config, mode=m, threads=threads),
              "out": str(out / "folds" / m / s), "realizations": realizations, "seed": seed, "threads": threads}
             for m in modes for s in subjects]
@@ -238,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realizations", type=int, default=3, help="independent realizations per occlusion (default 3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the occlusion realizations (default 0)")
     p.add_argument("--workers", type=int, default=0, help="parallel fold processes (default: one per CPU core)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads per fold process (default: cores / workers)")
     p.add_argument("--ray", action="store_true", help="run the folds on a Ray cluster (RAY_ADDRESS, or local Ray)")
     return p
 
@@ -277,7 +287,8 @@ def main(argv: list[str] | None = None) -> int:
                              model=ModelConfig.paper() if args.config == "paper" else ModelConfig.small())
         subjects = [s.strip() for s in args.subjects.split(",") if s.strip()] or None
         report = loso(data, config, out, modes=modes, subjects=subjects, realizations=args.realizations,
-                      seed=args.seed, workers=args.workers or None, use_ray=args.ray)
+                      seed=args.seed, workers=args.workers or None, threads=args.threads or None,
+                      use_ray=args.ray)
         print(markdown_table(report["table"]))
         return 0
     except (WindowDatasetError, CheckpointError, ValueError, RuntimeError) as exc:

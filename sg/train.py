@@ -264,6 +264,7 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
         base_meta["dataset_source"] = dataset.meta["source"]
     base_meta.update(extra_metadata or {})
 
+    base_meta = json.loads(json.dumps(base_meta))      # what the file will hold (tuples become lists)
     history: list[dict] = []
     start_epoch = 0
     last = out / LAST_NAME

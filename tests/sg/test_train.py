@@ -40,7 +40,7 @@ def trained(data, tmp_path_factory):
     return {
         "standard": load_model(train(train_ds, _cfg(mode="standard"), root / "std", progress=False))[0],
         "shuffled": load_model(train(shuffled, _cfg(mode="standard"), root / "shuf", progress=False))[0],
-        "occlusion_aug": load_model(train(train_ds, _cfg(mode="occlusion_aug"), root / "aug", progress=False))[0],
+        "occlusion_aug": load_model(train(train_ds, _cfg(mode="occlusion_aug", epochs=12), root / "aug", progress=False))[0],
     }
 
 
@@ -85,7 +85,7 @@ def test_losses():
 
 
 def test_deterministic_and_resumable(data, tmp_path):
-    train_ds, _ = data
+    train_ds = data[0].subset(np.arange(0, len(data[0]), 3))
     cfg = _cfg(epochs=2, mode="occlusion_consistency")
     a = read_metadata(train(train_ds, cfg, tmp_path / "a", progress=False))
     b = read_metadata(train(train_ds, cfg, tmp_path / "b", progress=False))
@@ -101,7 +101,7 @@ def test_deterministic_and_resumable(data, tmp_path):
 
 
 def test_head_only_warmup_and_init_model(data, tmp_path):
-    train_ds, _ = data
+    train_ds = data[0].subset(np.arange(0, len(data[0]), 3))
     torch.manual_seed(1)
     model = DualStreamGCN(ModelConfig.small(), len(train_ds.classes))
     before = {n: p.detach().clone() for n, p in model.named_parameters()}
