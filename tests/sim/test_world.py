@@ -173,3 +173,15 @@ def test_phone_call_puts_a_phone_in_the_dominant_hand(world, recording_factory):
     world.reset([PersonSpec(rec, 2.0, 0.0, hand_prop="none")])
     world.step()
     assert world.data.xpos[world.model.body("p0/phone").id][2] < -1.0  # parked below the floor
+
+
+def test_depth_frame_measures_the_distance_to_the_person(standing_recording):
+    with World(WorldConfig(depth=True), seed=0) as w:
+        w.reset([PersonSpec(standing_recording, 2.4, 0.0)])
+        w.step()
+        frame = w.camera.read()
+        assert frame.depth is not None and frame.depth.shape == (480, 640)
+        u, v = w.observation(0).uv[[5, 6, 11, 12]].mean(0)  # middle of the torso
+        _, z = w.camera.project(w.keypoints_3d(0)[[5, 6, 11, 12]].mean(0, keepdims=True))
+        # The torso surface is in front of its centre keypoints by about the torso half-depth.
+        assert z[0] - 0.2 < frame.depth[int(v), int(u)] < z[0]
