@@ -271,7 +271,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--classes", default="all", choices=("all", "original"),
                    help="gestures to perform: all 10, or the original 7 (default: all)")
     p.add_argument("--takes", type=int, default=12,
-                   help="takes per participant and gesture (default 12: ~9.7k windows for 10 classes, ~7.4k for 7)")
+                   help="takes per participant and gesture (default 12: lab pool 9861 windows for 10 classes, 7487 for 7)")
     p.add_argument("--participants", type=int, default=None, help="use only the first N participants of the pool")
     p.add_argument("--recordings", type=Path, default=None,
                    help="instead of generating, replay every sg-recording/1 .npz under this folder")
