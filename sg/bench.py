@@ -18,7 +18,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -121,19 +120,6 @@ def _inputs(n: int, layout: BodyHandLayout, seed: int = 0) -> tuple[torch.Tensor
             torch.randn(n, 16, layout.hands.num_joints, 9, generator=g), torch.rand(n, 16, 3, generator=g))
 
 
-def export_onnx(model, path: str | os.PathLike) -> Path:
-    """Export the model to ONNX (dynamic batch) with inputs body, hands, face."""
-    import warnings
-
-    layout = model.layout
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(model.eval(), _inputs(1, layout), str(path), dynamo=False, opset_version=17,
-                          input_names=["body", "hands", "face"], output_names=["fused", "body_logits", "hand_logits"],
-                          dynamic_axes={k: {0: "n"} for k in ("body", "hands", "face", "fused", "body_logits", "hand_logits")})
-    return Path(path)
-
-
 def bench_inference(repeats: int = 50, batches: tuple[int, ...] = (1, 3), with_compile: bool = True,
                     threads: int = 2) -> list[dict]:
     """Latency of the paper model per backend and batch size (model forward only; plus the full predict)."""
@@ -191,11 +177,9 @@ def bench_inference(repeats: int = 50, batches: tuple[int, ...] = (1, 3), with_c
     try:
         import onnxruntime as ort
 
-        tmp = Path(tempfile.mkdtemp()) / "model.onnx"
-        export_onnx(model, tmp)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = threads
-        sess = ort.InferenceSession(str(tmp), so, providers=["CPUExecutionProvider"])
+        from sg.recognizer import OnnxForward
+
+        sess = OnnxForward(model, threads=threads).session
 
         def onnx(n):
             x = {k: v.numpy() for k, v in zip(("body", "hands", "face"), _inputs(n, layout))}
@@ -203,15 +187,20 @@ def bench_inference(repeats: int = 50, batches: tuple[int, ...] = (1, 3), with_c
         add("onnxruntime fp32", onnx)
     except ImportError:
         rows.append({"backend": "onnxruntime fp32", "error": "onnxruntime not installed (pip install onnxruntime)"})
-    rec = Recognizer(model, tuple(f"c{k}" for k in range(10)))
     rng = np.random.default_rng(0)
 
-    def full(n):
+    def full(n, rec):
         ws = [Window(i, np.concatenate([rng.uniform(100, 500, (16, 11, 2)), rng.uniform(0, 1, (16, 11, 1))], -1),
                      np.concatenate([rng.uniform(100, 500, (16, 42, 2)), rng.uniform(0, 1, (16, 42, 1))], -1),
                      np.zeros((16, 3)), 0.0) for i in range(n)]
         return lambda: rec.predict(ws)
-    add("Recognizer.predict (features + eager fp32 + u)", full)
+    classes = tuple(f"c{k}" for k in range(10))
+    add("Recognizer.predict, backend torch (features + model + u)", lambda n: full(n, Recognizer(model, classes)))
+    try:
+        onnx_rec = Recognizer(model, classes, backend="onnx")
+        add("Recognizer.predict, backend onnx (features + model + u)", lambda n: full(n, onnx_rec))
+    except RuntimeError as exc:
+        rows.append({"backend": "Recognizer.predict, backend onnx", "error": str(exc)})
     return rows
 
 

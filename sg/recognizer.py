@@ -2,17 +2,23 @@
 
 All windows of a frame go through ONE batched forward pass; features come from
 ``sg.features.encode`` (the same function training uses) and u from ``sg.uncertainty``.
+
+Backends: ``"torch"`` (eager, inference mode) or ``"onnx"`` (the same weights exported to ONNX
+in memory at load time and run by ONNX Runtime; about 3x faster on a CPU, see ``sg.bench``).
+``"auto"`` picks ONNX Runtime when it is installed.
 """
 
 from __future__ import annotations
 
+import io
 import os
+import warnings
 from typing import Sequence
 
 import numpy as np
 import torch
 
-from sg.checkpoint import load_model
+from sg.checkpoint import CheckpointError, load_model
 from sg.features import FeatureConfig, encode
 from sg.model import DualStreamGCN
 from sg.skeleton import BodyHandLayout, get_layout
@@ -43,13 +49,59 @@ def window_arrays(windows: Sequence[Window], layout: BodyHandLayout, T: int) -> 
     return tuple(np.stack(out[k]) for k in ("body", "hands", "face"))  # type: ignore[return-value]
 
 
+def export_onnx(model: DualStreamGCN, target: str | os.PathLike | io.BytesIO, T: int = 16) -> None:
+    """Export the model (inputs body, hands, face; dynamic batch; T frames) to an ONNX file or buffer."""
+    layout = model.layout
+    args = (torch.zeros(1, T, layout.body.num_joints, 9), torch.zeros(1, T, layout.hands.num_joints, 9),
+            torch.zeros(1, T, 3))
+    names = ("body", "hands", "face", "fused", "body_logits", "hand_logits")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model.eval(), args, target if isinstance(target, io.BytesIO) else str(target), dynamo=False,
+                          opset_version=17, input_names=list(names[:3]), output_names=list(names[3:]),
+                          dynamic_axes={k: {0: "n"} for k in names})
+
+
+class OnnxForward:
+    """ONNX Runtime session running an exported ``DualStreamGCN`` (logits as torch tensors)."""
+
+    def __init__(self, model: DualStreamGCN, T: int = 16, threads: int = 0):
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise RuntimeError("the 'onnx' recognizer backend needs onnxruntime: "
+                               "pip install 'sociogesture-sim[onnx]' (or pip install onnxruntime onnx)") from None
+        buf = io.BytesIO()
+        export_onnx(model, buf, T)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads or torch.get_num_threads()
+        self.session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
+
+    def __call__(self, body: torch.Tensor, hands: torch.Tensor, face: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        feeds = {"body": body.numpy(), "hands": hands.numpy(), "face": face.numpy()}
+        return tuple(torch.from_numpy(x) for x in self.session.run(None, feeds))
+
+
+def resolve_backend(backend: str) -> str:
+    """'auto' -> 'onnx' when onnxruntime is importable, else 'torch'; validates the name."""
+    if backend not in ("auto", "torch", "onnx"):
+        raise ValueError(f"recognizer backend must be auto, torch or onnx, got {backend!r}")
+    if backend != "auto":
+        return backend
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return "torch"
+    return "onnx"
+
+
 class Recognizer:
     """The deployed dual-stream model behind a window -> Prediction interface."""
 
     def __init__(self, model: DualStreamGCN, classes: Sequence[str], *, window: int = 16, stride: int = 8,
                  version: str = "untracked", metadata: dict | None = None,
                  feature_config: FeatureConfig = FeatureConfig(),
-                 weights: UncertaintyWeights = UncertaintyWeights()):
+                 weights: UncertaintyWeights = UncertaintyWeights(), backend: str = "torch"):
         if len(classes) != model.num_classes:
             raise ValueError(f"Recognizer: {len(classes)} class names for a {model.num_classes}-class model")
         self.model = model.eval()
@@ -61,15 +113,21 @@ class Recognizer:
         self.metadata = dict(metadata or {})
         self.feature_config = feature_config
         self.weights = weights
+        self.backend = resolve_backend(backend)
+        self._forward = OnnxForward(self.model, self.window) if self.backend == "onnx" else self.model
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, expected_layout: str | None = None,
-                        weights: UncertaintyWeights = UncertaintyWeights()) -> "Recognizer":
+                        weights: UncertaintyWeights = UncertaintyWeights(), backend: str = "torch") -> "Recognizer":
         """Load a checkpoint written by ``sg.train`` (refuses corrupt files and other layouts)."""
         model, meta = load_model(path, expected_layout)
-        return cls(model, meta["classes"], window=int(meta.get("window", 16)), stride=int(meta.get("stride", 8)),
-                   version=meta["weights_sha256"][:12], metadata=meta,
-                   feature_config=FeatureConfig(**meta.get("feature_config", {})), weights=weights)
+        try:
+            features = FeatureConfig(**meta.get("feature_config", {}))
+            window, stride = int(meta.get("window", 16)), int(meta.get("stride", 8))
+        except (TypeError, ValueError) as exc:
+            raise CheckpointError(f"{path}: field 'feature_config', 'window' or 'stride' is invalid ({exc})") from None
+        return cls(model, meta["classes"], window=window, stride=stride, version=meta["weights_sha256"][:12],
+                   metadata=meta, feature_config=features, weights=weights, backend=backend)
 
     def predict(self, windows: Sequence[Window]) -> list[Prediction]:
         """Classify all windows in one batched forward pass."""
@@ -93,5 +151,5 @@ class Recognizer:
             feats = encode(torch.from_numpy(np.ascontiguousarray(body, np.float32)),
                            torch.from_numpy(np.ascontiguousarray(hands, np.float32)),
                            torch.from_numpy(np.ascontiguousarray(face, np.float32)), self.layout, self.feature_config)
-            logits = self.model(*feats)
+            logits = self._forward(*feats)
             return tuple(torch.softmax(x.float(), dim=-1).numpy().astype(np.float32) for x in logits)  # type: ignore[return-value]

@@ -270,7 +270,9 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
     last = out / LAST_NAME
     if resume and last.exists():
         meta = read_metadata(last)
-        if meta.get("dataset_sha256") != base_meta["dataset_sha256"] or meta.get("train_config") != base_meta["train_config"]:
+        same_config = ({k: v for k, v in meta.get("train_config", {}).items() if k != "threads"}
+                       == {k: v for k, v in base_meta["train_config"].items() if k != "threads"})
+        if meta.get("dataset_sha256") != base_meta["dataset_sha256"] or not same_config:
             raise TrainConfigError(f"{last}: resume point was written for another dataset or config; "
                                    f"use a new output folder or --no-resume")
         state, meta = load_checkpoint(last, layout.name)

@@ -69,3 +69,15 @@ def test_bad_windows_are_named(recognizer, field, bad, needle):
     with pytest.raises(RecognizerInputError) as err:
         recognizer.predict([_window(1, 1), broken])
     assert "window 1" in str(err.value) and field in str(err.value) and needle in str(err.value)
+
+
+def test_onnx_backend_matches_torch(recognizer):
+    pytest.importorskip("onnxruntime")
+    fast = Recognizer(recognizer.model, recognizer.classes, backend="onnx")
+    assert fast.backend == "onnx"
+    ws = [_window(i, 20 + i) for i in range(3)]
+    for a, b in zip(recognizer.predict(ws), fast.predict(ws)):
+        assert np.allclose(a.fused, b.fused, atol=1e-4) and np.allclose(a.hand, b.hand, atol=1e-4)
+        assert abs(a.u - b.u) < 1e-4
+    with pytest.raises(ValueError, match="backend"):
+        Recognizer(recognizer.model, recognizer.classes, backend="tensorrt")
