@@ -214,10 +214,20 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
     ends this call after that many epochs, leaving the resume point (returns ``last.safetensors``);
     calling again with the same arguments continues exactly where it stopped.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    threads_before = torch.get_num_threads()
     if config.threads > 0:
         torch.set_num_threads(config.threads)
+    try:
+        return _train(dataset, config, Path(out_dir), val, init_model, init_from, resume, progress, extra_metadata,
+                      stop_after)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDataset | None,
+           init_model: DualStreamGCN | None, init_from, resume: bool, progress: bool, extra_metadata: dict | None,
+           stop_after: int | None) -> Path:
+    out.mkdir(parents=True, exist_ok=True)
     dataset = select_classes(dataset, config.classes)
     if val is not None:
         val = select_classes(val, config.classes if config.classes is not None else dataset.classes)

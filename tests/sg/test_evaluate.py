@@ -13,9 +13,17 @@ from sg.model import DualStreamGCN, ModelConfig
 from sg.train import TrainConfig
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Single-threaded torch: faster and steadier on a shared 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def small():
-    torch.set_num_threads(1)
     return synthetic_dataset(num_classes=3, subjects=2, clips_per_class=2, frames=32, seed=3)
 
 

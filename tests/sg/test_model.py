@@ -4,8 +4,17 @@ import pytest
 import torch
 from torch import nn
 
-from sg.model import DualStreamGCN, ModelConfig, ModelConfigError, adjacency, count_parameters, summary
+from sg.model import DualStreamGCN, ModelConfig, ModelConfigError, adjacency, count_flops, count_parameters, summary
 from sg.skeleton import HRI_LAYOUT, NTU_LAYOUT
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Single-threaded torch: faster and steadier on a shared 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def test_paper_config_has_about_1_3m_parameters_and_right_shapes():
@@ -66,6 +75,15 @@ def test_adjacency_is_pyskl_spatial():
     assert (A[0] == torch.eye(11).numpy()).all()
 
 
+def test_flop_count_scales_with_persons_and_frames():
+    model = DualStreamGCN(ModelConfig.small(), 5)
+    one, two = count_flops(model, 16, 1), count_flops(model, 16, 2)
+    assert one["total"] > one["hand_backbone"] > one["body_backbone"] > 0
+    assert two["total"] == pytest.approx(2 * one["total"], rel=1e-6)
+    assert count_flops(model, 32, 1)["total"] > 1.9 * one["total"]
+
+
+@pytest.mark.slow
 def test_summary_reports_both_settings():
     text = summary()
     assert "11 + 42 joints, T = 16" in text and "17 + 42 joints, T = 100" in text and "2 FLOPs" in text

@@ -15,12 +15,21 @@ from sg.model import DualStreamGCN, ModelConfig
 from sg.train import TrainConfig, TrainConfigError, main, train
 from sg.windows import WindowDataset
 
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Single-threaded torch: faster and steadier on a shared 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 HELD_OUT = "s03"
 
 
 @pytest.fixture(scope="module")
 def data():
-    torch.set_num_threads(1)
     ds = synthetic_dataset(num_classes=5, subjects=4, clips_per_class=4, frames=40, seed=0)
     return ds.subset(ds.subject != HELD_OUT), ds.subset(ds.subject == HELD_OUT)
 
