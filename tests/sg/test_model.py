@@ -83,7 +83,6 @@ def test_flop_count_scales_with_persons_and_frames():
     assert count_flops(model, 32, 1)["total"] > 1.9 * one["total"]
 
 
-@pytest.mark.slow
 def test_summary_reports_both_settings():
     text = summary()
     assert "11 + 42 joints, T = 16" in text and "17 + 42 joints, T = 100" in text and "2 FLOPs" in text
