@@ -332,16 +332,20 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
                             batch_size=config.batch_size, seed=42 + config.seed)
     command = "python -m scenarios.adaptation " + " ".join(sys.argv[1:])
     t0 = time.perf_counter()
-    result = adapt(config.base, rehearsal, pseudo, folder / "adapted.safetensors", config=adapt_cfg,
-                   command=command, progress=progress)
+    try:
+        result = adapt(config.base, rehearsal, pseudo, folder / "adapted.safetensors", config=adapt_cfg,
+                       command=command, progress=progress)
+        gate_info, gate_table, checkpoint = result.gate.to_dict(), format_gate(result.gate), result.checkpoint
+    except AdaptationError as e:  # e.g. no verified clip of a new class: nothing to fine-tune on
+        gate_info, gate_table, checkpoint = {"passed": False, "reasons": [f"not run: {e}"]}, f"not run: {e}", None
     t_adapt = time.perf_counter() - t0
 
     base_model, base_meta = load_model(config.base)
     base_classes = tuple(base_meta["classes"])
     test_res = {"base": asdict(clip_metrics(window_probabilities(base_model, base_classes, test, ALL_CLASSES), test,
                                             ORIGINAL_CLASSES))}
-    if result.checkpoint is not None:
-        tuned, tuned_meta = load_model(result.checkpoint)
+    if checkpoint is not None:
+        tuned, tuned_meta = load_model(checkpoint)
         test_res["fine_tuned"] = asdict(clip_metrics(window_probabilities(tuned, tuple(tuned_meta["classes"]), test,
                                                                           ALL_CLASSES), test, ORIGINAL_CLASSES))
     else:  # the gate refused the candidate: there is no fine-tuned checkpoint to test
@@ -354,19 +358,19 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
                    "labels_rejected": review.rejected, "labels_accepted": review.accepted,
                    "pseudo_clips": export.clips_used, "pseudo_windows": export.windows,
                    "test_windows": len(test)},
-        "gate": result.gate.to_dict(),
-        "gate_table": format_gate(result.gate),
+        "gate": gate_info,
+        "gate_table": gate_table,
         "test": test_res,
-        "checkpoint": str(result.checkpoint) if result.checkpoint else None,
+        "checkpoint": str(checkpoint) if checkpoint else None,
         "wall_time_s": {"deployment": round(t_deploy, 1), "adaptation": round(t_adapt, 1),
                         "total": round(time.perf_counter() - t_start, 1)},
         "command": command,
     }
-    if result.checkpoint is not None and config.install:
+    if checkpoint is not None and config.install:
         dest = Path(config.install)
         dest.parent.mkdir(parents=True, exist_ok=True)
         tmp = dest.with_name(f".{dest.name}.tmp")
-        shutil.copyfile(result.checkpoint, tmp)
+        shutil.copyfile(checkpoint, tmp)
         tmp.replace(dest)
         results["installed"] = str(dest)
     atomic_write_bytes(folder / "adaptation.json", json.dumps(results, indent=1).encode())

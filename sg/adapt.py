@@ -308,6 +308,10 @@ def adapt(
     for name, d in (("rehearsal", rehearsal), ("pseudo", pseudo)):
         if len(d) == 0:
             raise AdaptationError(f"{name}: the dataset is empty")
+    added = [c for c in vocab if c not in old]
+    if not set(added) & {vocab[k] for k in set(pseudo.label.tolist())}:
+        raise AdaptationError(f"pseudo: field label holds no window of the added classes {added}; "
+                              "there is nothing to learn them from (mine and verify more deployment clips)")
         if d.window != int(base_meta.get("window", 16)):
             raise AdaptationError(f"{name}: field body has {d.window}-frame windows, the base model uses {base_meta.get('window', 16)}")
     if validation is None:
@@ -336,7 +340,7 @@ def adapt(
                 "base_checkpoint": str(base_checkpoint),
                 "base_weights_sha256": base_meta["weights_sha256"],
                 "base_classes": list(old),
-                "added_classes": [c for c in vocab if c not in old],
+                "added_classes": added,
                 "config": asdict(config),
                 "rehearsal_sha256": rehearsal.sha256(), "rehearsal_windows": len(rehearsal),
                 "pseudo_sha256": pseudo.sha256(), "pseudo_windows": len(pseudo),

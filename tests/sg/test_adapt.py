@@ -203,3 +203,10 @@ def test_split_by_clip_keeps_clips_whole():
     train_part, held = split_by_clip(data, 0.25, seed=0)
     assert len(train_part) + len(held) == 40
     assert not set(train_part.clip.tolist()) & set(held.clip.tolist())
+
+
+def test_adapt_refuses_early_when_no_added_class_was_verified(tiny):
+    root, base, rehearsal, pseudo, val = tiny
+    only_old = remap_labels(rehearsal, ALL_CLASSES)  # "pseudo" clips, but all of original classes
+    with pytest.raises(AdaptationError, match="no window of the added classes"):
+        adapt(base, rehearsal, only_old, root / "none.safetensors", validation=val, progress=False)
