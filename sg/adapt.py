@@ -25,7 +25,7 @@ import torch
 from sg.checkpoint import CheckpointError, load_model, save_checkpoint
 from sg.model import DualStreamGCN
 from sg.recognizer import Recognizer
-from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
+from sg.types import ORIGINAL_CLASSES
 from sg.windows import WindowDataset, WindowDatasetError
 
 
