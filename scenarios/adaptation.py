@@ -68,6 +68,7 @@ class AdaptationProtocolConfig:
     participants: int = 5
     deploy_takes: int = 2
     test_takes: int = 2
+    test_participants: int = 0   # > 0: the last K participants are test-only (the paper's disjoint test subjects)
     sensing: str = "rendered"
     seed: int = 0
     workers: int = 1
@@ -89,6 +90,8 @@ class AdaptationProtocolConfig:
                 raise ProtocolError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.sensing not in ("rendered", "ground-truth"):
             raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
+        if not 0 <= self.test_participants < self.participants:
+            raise ProtocolError(f"--test-participants must be in [0, --participants), got {self.test_participants}")
         if not Path(self.rehearsal).is_file():
             raise ProtocolError(f"--rehearsal {self.rehearsal}: file not found")
 
@@ -170,7 +173,7 @@ class Session:
 def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
     """participants x deploy takes sessions; gesture order and distance drawn from each session's seed."""
     out = []
-    for p in range(config.participants):
+    for p in range(config.participants - config.test_participants):
         for take in range(config.deploy_takes):
             i = len(out)
             seed = trial_seed(config.seed, i)
@@ -258,14 +261,21 @@ def ground_truth_of(config: "AdaptationProtocolConfig", sessions: Sequence[Sessi
 
 
 def build_test_set(config: AdaptationProtocolConfig) -> WindowDataset:
-    """Held-out 10-class windows: the adapt pool's takes after the deployment takes."""
+    """Held-out 10-class windows of the adapt pool: takes after the deployment takes, or test-only participants."""
     from sim.dataset import DatasetConfig, build, make_tasks
 
-    tasks = make_tasks("adapt", ALL_CLASSES, config.deploy_takes + config.test_takes, config.seed + 1,
-                       config.participants)
-    tasks = [t for t in tasks if t.take >= config.deploy_takes]
+    if config.test_participants:
+        first = config.participants - config.test_participants
+        tasks = [t for t in make_tasks("adapt", ALL_CLASSES, config.test_takes, config.seed + 1, config.participants)
+                 if t.participant >= first]
+        role = f"participants {first}..{config.participants - 1} of the adapt pool, never deployed"
+    else:
+        tasks = make_tasks("adapt", ALL_CLASSES, config.deploy_takes + config.test_takes, config.seed + 1,
+                           config.participants)
+        tasks = [t for t in tasks if t.take >= config.deploy_takes]
+        role = f"takes {config.deploy_takes}.. of the deployed participants"
     return build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers,
-                 meta={"pool": "adapt", "role": "P4 held-out test", "takes_from": config.deploy_takes})
+                 meta={"pool": "adapt", "role": "P4 held-out test: " + role})
 
 
 def _pct(x) -> str:
@@ -289,7 +299,8 @@ def format_table4(results: dict) -> str:
     c = results["counts"]
     lines += [
         "",
-        f"test set: {base['clips']} clips of the adapt pool (takes not used in deployment), clip = majority vote of its windows",
+        f"test set: {base['clips']} clips of the adapt pool ({results.get('test_role', 'held out')}), "
+        "clip = majority vote of its windows",
         f"mining: {c['sessions']} deployment sessions ({c['session_seconds']:g} s) -> {c['segments']} uncertain "
         "segments (u > 0.3)",
         f"labelling: {c['clips_proposed']} single-action clips proposed, {c['clips_kept']} kept after the "
@@ -327,6 +338,7 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
 
     test = build_test_set(config)
     test.save(folder / "test.npz")
+    test_role = test.meta["role"].split(": ", 1)[-1]
     rehearsal = WindowDataset.load(config.rehearsal)
     adapt_cfg = AdaptConfig(lr=config.lr, epochs=config.epochs, freeze_backbone_epochs=config.freeze_epochs,
                             batch_size=config.batch_size, seed=42 + config.seed)
@@ -361,6 +373,7 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
         "gate": gate_info,
         "gate_table": gate_table,
         "test": test_res,
+        "test_role": test_role,
         "checkpoint": str(checkpoint) if checkpoint else None,
         "wall_time_s": {"deployment": round(t_deploy, 1), "adaptation": round(t_adapt, 1),
                         "total": round(time.perf_counter() - t_start, 1)},
@@ -392,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--participants", type=int, default=5, help="adapt-pool participants (the pool has 5)")
     p.add_argument("--deploy-takes", type=int, default=2, help="deployment takes per participant and gesture")
     p.add_argument("--test-takes", type=int, default=2, help="held-out test takes per participant and gesture")
+    p.add_argument("--test-participants", type=int, default=0,
+                   help="0: test on later takes of the deployed participants (PROTOCOLS.md P4); K > 0: keep the last K "
+                        "participants out of deployment and test on them (the paper's disjoint test subjects)")
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="keypoints from the rendered head camera, or exact projected keypoints")
     p.add_argument("--seed", type=int, default=0, help="seed of placements, noise, labelling errors and review")
@@ -422,7 +438,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = AdaptationProtocolConfig(
             base=args.base, rehearsal=args.rehearsal, participants=args.participants, deploy_takes=args.deploy_takes,
-            test_takes=args.test_takes, sensing=args.sensing, seed=args.seed, workers=args.workers,
+            test_takes=args.test_takes, test_participants=args.test_participants, sensing=args.sensing, seed=args.seed, workers=args.workers,
             wrong_label_rate=args.wrong_label_rate, jitter_s=args.jitter, reviewer_accuracy=args.reviewer_accuracy,
             min_clip_s=args.min_clip_s, context_s=args.context_s, epochs=args.epochs, lr=args.lr, freeze_epochs=args.freeze_epochs,
             batch_size=args.batch_size, out=args.out, install=args.install)

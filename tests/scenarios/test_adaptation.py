@@ -64,3 +64,14 @@ def test_table4_layout_has_ours_and_the_paper_side_by_side():
     assert "90 single-action clips proposed, 25 kept" in text and "(paper: 271 -> 71)" in text
     assert "10 deployment sessions (480 s) -> 30 uncertain segments" in text
     assert PAPER_TABLE4["macro_f1"] == (56.7, 88.5)
+
+
+def test_test_participants_are_never_deployed(tmp_path):
+    from scenarios.greeter import ProtocolError
+
+    (tmp_path / "r.npz").write_bytes(b"")
+    cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=5, deploy_takes=1,
+                                   test_participants=2)
+    assert sorted({s.participant for s in plan_sessions(cfg)}) == [0, 1, 2]
+    with pytest.raises(ProtocolError, match="test-participants"):
+        AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=2, test_participants=2)
