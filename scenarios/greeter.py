@@ -47,6 +47,7 @@ class GreeterConfig:
     workers: int = 1
     sensing: str = "rendered"
     checkpoint: str = DEFAULT_CHECKPOINT
+    backend: str = "torch"                # recognizer inference: torch (as the paper), onnx, auto
     policy: str | None = None             # ConservativeParams JSON
     recordings: str | None = None         # folder of sg-recording/1 files instead of the live pool
     pool: str = "live"
@@ -63,6 +64,8 @@ class GreeterConfig:
             raise ProtocolError(f"--trials must be >= 1, got {self.trials}")
         if self.workers < 1:
             raise ProtocolError(f"--workers must be >= 1, got {self.workers}")
+        if self.backend not in ("torch", "onnx", "auto"):
+            raise ProtocolError(f"--backend must be torch, onnx or auto, got {self.backend!r}")
         if self.sensing not in ("rendered", "ground-truth"):
             raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
         unknown = [g for g in self.gestures if g not in ALL_CLASSES]
@@ -159,7 +162,7 @@ _RUN_DIR: Path | None = None
 
 
 def _open_loop(config: GreeterConfig, run_dir: Path) -> ClosedLoop:
-    recognizer = load_recognizer(config.checkpoint)
+    recognizer = load_recognizer(config.checkpoint, config.backend)
     factory, on_close = miner_factory(run_dir, str(recognizer.version)) if config.mine else (None, None)
     return make_closed_loop(recognizer, sensing=config.sensing, policy_params=load_policy_params(config.policy),
                             world_seed=config.seed, miner_factory=factory, on_close=on_close)
@@ -293,7 +296,7 @@ def merge_rerun_parts(parts_dir: Path, out: Path) -> None:
 def run_protocol(config: GreeterConfig, *, progress: bool = True, title: str = "Live closed-loop protocol (P5)",
                  scenario: str = "greeter") -> tuple[RunFolder, dict, list[TrialRecord]]:
     """Build the trials, run them, write the run folder; returns (folder, summary, records)."""
-    recognizer = load_recognizer(config.checkpoint)   # fail fast, before any trial is built
+    recognizer = load_recognizer(config.checkpoint, config.backend)   # fail fast, before any trial is built
     params = load_policy_params(config.policy)
     specs = build_specs(config)
     run = RunFolder(config.out, scenario)
@@ -330,6 +333,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "ground-truth: projected keypoints without occlusion or noise, to separate recognizer "
                         "errors from perception errors")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors with .json metadata)")
+    p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
+                   help="recognizer inference: torch (PyTorch, as deployed in the paper), onnx (ONNX Runtime, faster "
+                        "on CPU, needs onnxruntime), auto (onnx when installed)")
     p.add_argument("--policy", metavar="FILE", default=None,
                    help="ConservativeParams JSON (threshold, cooldown, approach distance); default: the paper's values")
     p.add_argument("--recordings", metavar="DIR", default=None,
@@ -351,7 +357,8 @@ def config_from_args(args: argparse.Namespace) -> GreeterConfig:
     """GreeterConfig from parsed CLI arguments."""
     return GreeterConfig(participants=args.participants, trials=args.trials, gestures=tuple(args.gestures),
                          seed=args.seed, workers=args.workers, sensing=args.sensing, checkpoint=args.checkpoint,
-                         policy=args.policy, recordings=args.recordings, rerun=args.rerun, video=args.video,
+                         backend=args.backend, policy=args.policy, recordings=args.recordings, rerun=args.rerun,
+                         video=args.video,
                          out=args.out, mine=args.mine)
 
 

@@ -13,7 +13,6 @@ cost of a frame without classification, and the table adds a row over classifica
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -132,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="rendered head camera or ground-truth keypoints")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
+    p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
+                   help="recognizer inference: torch (PyTorch, as the paper's Table 3), onnx (ONNX Runtime), auto")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (0: torch's default); 1 avoids oversubscription on a shared CPU")
     p.add_argument("--seed", type=int, default=0, help="seed of the world")
@@ -151,14 +152,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
-        recognizer = load_recognizer(args.checkpoint)
+        recognizer = load_recognizer(args.checkpoint, args.backend)
         loop = make_closed_loop(recognizer, sensing=args.sensing, world_seed=args.seed)
     except (CheckpointMissing, ProtocolError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    machine = f"{machine_description()}, torch {torch.__version__} with {torch.get_num_threads()} threads, MuJoCo EGL"
-    if hasattr(os, "getloadavg"):
-        machine += " (load average at start, 1 min)"
+    machine = (f"{machine_description()}, torch {torch.__version__} with {torch.get_num_threads()} threads, "
+               f"recognizer backend {recognizer.backend}, MuJoCo EGL")
     results: dict[int, dict] = {}
     per_frame: list[str] = ["people,frame," + ",".join(MODULES) + ",classified,tracks"]
     try:

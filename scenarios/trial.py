@@ -196,8 +196,8 @@ class CheckpointMissing(ValueError):
     """The recognizer checkpoint is missing or cannot be used by this code."""
 
 
-def load_recognizer(path: str):
-    """The recognizer from ``path``, or a CheckpointMissing that says what to do."""
+def load_recognizer(path: str, backend: str = "torch"):
+    """The recognizer from ``path`` (backend torch, onnx or auto), or a CheckpointMissing that says what to do."""
     from pathlib import Path
 
     from sg.recognizer import Recognizer
@@ -208,7 +208,7 @@ def load_recognizer(path: str):
             f"checkpoint {p}: file not found. The shipped default model lives at "
             "assets/models/default.safetensors (with its .json metadata); pass --checkpoint PATH to use another.")
     try:
-        return Recognizer.from_checkpoint(p)
+        return Recognizer.from_checkpoint(p, backend=backend)
     except ValueError as e:  # CheckpointError and friends already name the file and field
         raise CheckpointMissing(f"checkpoint {p} cannot be used: {e}") from e
 
