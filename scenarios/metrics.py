@@ -246,6 +246,11 @@ def summarize(records: Sequence[TrialRecord]) -> dict:
             "contacts": sum(r.contacts for r in records),
             "closest_approach_m": min(distances) if distances else None,
         },
+        "failures": {   # the paper's point: the dominant failure should be conservative non-action
+            "no_action": sum(not r.success and not r.first_action for r in records),
+            "wrong_action": sum(not r.success and bool(r.first_action) and not _acted_correct(r) for r in records),
+            "not_completed": sum(not r.success and _acted_correct(r) for r in records),
+        },
         "median_time_to_action_s": float(np.median(times)) if times else None,
         "dropped_frames": sum(r.dropped_frames for r in records),
         "errors": sum(bool(r.error) for r in records),

@@ -149,6 +149,8 @@ def _extras(summary: dict) -> list[tuple[str, str, str]]:
         ("closest approach", "n/a" if closest is None else f"{closest:.2f} m", "--"),
         ("robot-avatar contacts", str(safety["contacts"]), "--"),
         ("median time to action (from stroke start)", "n/a" if ttA is None else f"{ttA:.2f} s", "--"),
+        ("failures: no action / wrong action / not completed",
+         "{no_action} / {wrong_action} / {not_completed}".format(**summary["failures"]), "--"),
         ("dropped frames / trial errors", f"{summary['dropped_frames']} / {summary['errors']}", "--"),
     ]
 

@@ -98,3 +98,4 @@ def test_summarize_groups_and_acted_precision():
     assert s["safety"]["stop_approach"] == 0 and s["safety"]["closer_than_social"] == 0
     assert s["safety"]["closest_approach_m"] == pytest.approx(2.0)
     assert list(s["per_gesture"]) == ["wave", "stop", "thumbs_up"]   # vocabulary order
+    assert s["failures"] == {"no_action": 1, "wrong_action": 1, "not_completed": 0}
