@@ -98,9 +98,11 @@ class SegmentMiner:
             self.flush()
             self._frames.clear()
             self._recent.clear()
-        self._frames.append(frame)
+        # Own copy of the colour image only: a camera may reuse its buffer, and depth is not clipped.
+        self._frames.append(Frame(rgb=np.array(frame.rgb, copy=True), t=float(frame.t), index=frame.index))
         while self._frames and self._frames[0].t < frame.t - self._buffer_s:
             self._frames.popleft()
+        frame = self._frames[-1]
         for seg in list(self._open.values()):
             self._write_due(seg, frame)
             grow_limit = seg.t_end + max(self.post_roll_s, seg.window_span + self._frame_dt())

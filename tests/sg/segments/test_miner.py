@@ -148,3 +148,18 @@ def test_a_clock_reset_closes_open_segments_instead_of_dropping_frames(tmp_path)
     run(miner, 40, {1: [(31, 31)]})  # the sim was reset: time starts again at 0
     miner.flush()
     assert len(miner.records) == 2 and all(r.ok for r in store.records())
+
+
+def test_frames_are_copied_so_a_reused_camera_buffer_does_not_change_the_clip(tmp_path):
+    store = SegmentStore(tmp_path / "st")
+    miner = SegmentMiner(store, clip_fps=FPS, pre_roll_s=0.0, post_roll_s=0.0, session="s")
+    buffer = np.zeros((48, 64, 3), np.uint8)
+    for i in range(40):
+        buffer[:] = 10 * i if i < 20 else 0  # the camera overwrites one array in place
+        miner.add_frame(Frame(rgb=buffer, t=i / FPS, index=i, depth=np.ones((48, 64), np.float32)))
+        if i == 19:
+            miner.observe(window(1, 19), prediction(1, 19, 0.9))
+    miner.flush()
+    frames, _ = store.read_clip(miner.records[0].segment_id)
+    # Frames 4..19 as they were captured (40, 50, ... 190), not all as the buffer was when the segment opened.
+    np.testing.assert_allclose(frames[:16, :, :, 0].mean(axis=(1, 2)), 10.0 * np.arange(4, 20), atol=4)
