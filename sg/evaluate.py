@@ -247,7 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realizations", type=int, default=3, help="independent realizations per occlusion (default 3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the occlusion realizations (default 0)")
     p.add_argument("--workers", type=int, default=0, help="parallel fold processes (default: one per CPU core)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads per fold process (default: cores / workers)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads per fold process, or for --checkpoint scoring (default: cores / workers; "
+                        "auto for scoring)")
     p.add_argument("--ray", action="store_true", help="run the folds on a Ray cluster (RAY_ADDRESS, or local Ray)")
     return p
 
@@ -263,6 +264,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         data = WindowDataset.load(args.data)
         if args.checkpoint:
+            from sg.train import auto_threads
+            torch.set_num_threads(args.threads or auto_threads())
             model, meta = load_model(args.checkpoint)
             if list(meta["classes"]) != list(data.classes):
                 from sg.train import select_classes

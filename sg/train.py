@@ -60,7 +60,7 @@ class TrainConfig:
     seed: int = 42
     freeze_backbone_epochs: int = 0          # train only the heads for the first N epochs
     precision: str = "auto"                  # "auto" | "bf16" | "fp32"
-    threads: int = 0                         # torch threads; 0 keeps torch's default
+    threads: int = 0                         # torch threads; 0 = auto (1 on a loaded machine, else torch's default)
     classes: tuple[str, ...] | None = None   # train on these classes only (dataset order kept)
     model: ModelConfig = field(default_factory=ModelConfig.paper)
     loss: LossConfig = field(default_factory=LossConfig)
@@ -98,6 +98,14 @@ def bf16_supported() -> bool:
 def use_bf16(precision: str) -> bool:
     """Resolve the precision setting."""
     return precision == "bf16" or (precision == "auto" and bf16_supported())
+
+
+def auto_threads() -> int:
+    """Torch threads for training: 1 when the machine is already loaded (OpenMP threads that
+    compete with other processes spin and run several times slower), else every core."""
+    cores = os.cpu_count() or 1
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return 1 if load >= cores - 0.5 else cores
 
 
 def select_classes(dataset: WindowDataset, classes: tuple[str, ...] | None) -> WindowDataset:
@@ -215,8 +223,7 @@ def train(dataset: WindowDataset, config: TrainConfig = TrainConfig(), out_dir: 
     calling again with the same arguments continues exactly where it stopped.
     """
     threads_before = torch.get_num_threads()
-    if config.threads > 0:
-        torch.set_num_threads(config.threads)
+    torch.set_num_threads(config.threads if config.threads > 0 else auto_threads())
     try:
         return _train(dataset, config, Path(out_dir), val, init_model, init_from, resume, progress, extra_metadata,
                       stop_after)
@@ -268,7 +275,7 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
         "feature_config": asdict(config.features), "window": dataset.window, "stride": 8,
         "train_config": config.to_dict(), "dataset_sha256": dataset.sha256(), "dataset_size": n,
         "image_size": list(dataset.image_size), "command": " ".join(shlex.quote(a) for a in sys.argv),
-        "torch": torch.__version__, "precision": "bf16" if bf16 else "fp32",
+        "torch": torch.__version__, "precision": "bf16" if bf16 else "fp32", "threads": torch.get_num_threads(),
     }
     if dataset.meta.get("source"):
         base_meta["dataset_source"] = dataset.meta["source"]
@@ -389,7 +396,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-from", default=None, help="initialise from this checkpoint (same classes)")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                    help="auto: bf16 autocast when the CPU has AMX/AVX512-BF16, else fp32")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads; default auto: 1 when the load average already fills the cores "
+                        "(2 competing threads measured 8x slower than 1 on a loaded 2-core machine), else all cores")
     p.add_argument("--no-resume", action="store_true", help="start over even if --out holds a resume point")
     p.add_argument("--stop-after", type=int, default=None,
                    help="stop after N more epochs (resume later with the same command); default: train to the end")
