@@ -64,11 +64,13 @@ class SegmentMiner:
         max_segment_s: float = 60.0,
         model_version: str = "unknown",
         session: str | None = None,
+        merge_gap_s: float = 0.0,
     ):
-        if not clip_fps > 0 or pre_roll_s < 0 or post_roll_s < 0 or not max_segment_s > 0:
+        if not clip_fps > 0 or min(pre_roll_s, post_roll_s, merge_gap_s) < 0 or not max_segment_s > 0:
             raise ValueError(
-                f"SegmentMiner: clip_fps and max_segment_s must be > 0, rolls >= 0; got clip_fps={clip_fps}, "
-                f"pre_roll_s={pre_roll_s}, post_roll_s={post_roll_s}, max_segment_s={max_segment_s}"
+                f"SegmentMiner: clip_fps and max_segment_s must be > 0, rolls and merge gap >= 0; got "
+                f"clip_fps={clip_fps}, pre_roll_s={pre_roll_s}, post_roll_s={post_roll_s}, "
+                f"max_segment_s={max_segment_s}, merge_gap_s={merge_gap_s}"
             )
         self.store = store
         self.threshold = float(threshold)
@@ -76,6 +78,8 @@ class SegmentMiner:
         self.pre_roll_s = float(pre_roll_s)
         self.post_roll_s = float(post_roll_s)
         self.max_segment_s = float(max_segment_s)
+        # 0 = the paper's rule (windows merge only when they overlap); > 0 also bridges short confident gaps.
+        self.merge_gap_s = float(merge_gap_s)
         self.model_version = model_version
         self.session = session or _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%S")
         # Ring buffer: enough frames for the pre-roll plus the longest window seen (grown on demand).
@@ -105,7 +109,7 @@ class SegmentMiner:
         frame = self._frames[-1]
         for seg in list(self._open.values()):
             self._write_due(seg, frame)
-            grow_limit = seg.t_end + max(self.post_roll_s, seg.window_span + self._frame_dt())
+            grow_limit = seg.t_end + max(self.post_roll_s, seg.window_span + self._frame_dt() + self.merge_gap_s)
             if frame.t >= grow_limit or frame.t - seg.t_start >= self.max_segment_s:
                 self._close(seg)
 
@@ -127,7 +131,7 @@ class SegmentMiner:
             return
         self._mined += 1
         self._buffer_s = max(self._buffer_s, self.pre_roll_s + span + 0.5)
-        if seg is not None and w_start > seg.t_end + 1e-6:
+        if seg is not None and w_start > seg.t_end + self.merge_gap_s + 1e-6:
             self._close(seg)
             seg = None
         if seg is None:

@@ -163,3 +163,16 @@ def test_frames_are_copied_so_a_reused_camera_buffer_does_not_change_the_clip(tm
     frames, _ = store.read_clip(miner.records[0].segment_id)
     # Frames 4..19 as they were captured (40, 50, ... 190), not all as the buffer was when the segment opened.
     np.testing.assert_allclose(frames[:16, :, :, 0].mean(axis=(1, 2)), 10.0 * np.arange(4, 20), atol=4)
+
+
+def test_merge_gap_bridges_one_confident_window(tmp_path):
+    # Uncertain windows end at frames 31 and 47 (the one at 39 is confident): they touch but do not overlap.
+    strict = SegmentMiner(SegmentStore(tmp_path / "a"), clip_fps=FPS, session="s")
+    run(strict, 100, {1: [(31, 31), (47, 47)]})
+    strict.flush()
+    assert len(strict.records) == 2
+    bridged = SegmentMiner(SegmentStore(tmp_path / "b"), clip_fps=FPS, session="s", merge_gap_s=0.3)
+    run(bridged, 100, {1: [(31, 31), (47, 47)]})
+    bridged.flush()
+    assert len(bridged.records) == 1 and len(bridged.records[0].predictions) == 2
+    assert bridged.records[0].t_start == pytest.approx(16 / FPS) and bridged.records[0].t_end == pytest.approx(47 / FPS)
