@@ -77,6 +77,7 @@ class AdaptationProtocolConfig:
     reviewer_accuracy: float = 1.0
     min_clip_s: float = MIN_CLIP_S
     context_s: float = 1.5    # video (and skeleton) kept before and after each uncertain span
+    merge_gap_s: float = 0.0  # 0 = the paper's rule: uncertain windows merge only when they overlap
     epochs: int = 50
     lr: float = 0.005
     freeze_epochs: int = 5
@@ -186,13 +187,14 @@ def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
 _WORKER: dict = {}
 
 
-def _init_session_worker(base: str, sensing: str, store_dir: str, context_s: float, threads: int) -> None:
+def _init_session_worker(base: str, sensing: str, store_dir: str, context_s: float, merge_gap_s: float,
+                         threads: int) -> None:
     import torch
 
     torch.set_num_threads(threads)
     recognizer = load_recognizer(base)
     _WORKER.update(loop=make_closed_loop(recognizer, sensing=sensing), store=SegmentStore(store_dir),
-                   version=str(recognizer.version), context_s=context_s)
+                   version=str(recognizer.version), context_s=context_s, merge_gap_s=merge_gap_s)
 
 
 def _run_session(session: Session) -> dict:
@@ -208,7 +210,8 @@ def _run_session(session: Session) -> dict:
     world.reset([PersonSpec(recording=rec, distance=session.distance_m, bearing=0.0, facing=0.0)], seed=session.seed)
     stack.reset()
     miner = SegmentMiner(store, pre_roll_s=_WORKER["context_s"], post_roll_s=_WORKER["context_s"],
-                         model_version=_WORKER["version"], session=session.session_id)
+                         merge_gap_s=_WORKER["merge_gap_s"], model_version=_WORKER["version"],
+                         session=session.session_id)
     frames = int(round(rec.duration * float(getattr(getattr(world, "config", None), "fps", 30.0))))
     for _ in range(frames):
         frame = world.camera.read()
@@ -233,7 +236,8 @@ def run_sessions(config: "AdaptationProtocolConfig", sessions: Sequence[Session]
     bar = tqdm(total=len(sessions), desc="deployment sessions", unit="session", disable=not progress)
     rows = []
     if config.workers == 1:
-        _init_session_worker(config.base, config.sensing, str(store_dir), config.context_s, max(1, os.cpu_count() or 1))
+        _init_session_worker(config.base, config.sensing, str(store_dir), config.context_s, config.merge_gap_s,
+                             max(1, os.cpu_count() or 1))
         try:
             for s in sessions:
                 rows.append(_run_session(s))
@@ -244,7 +248,8 @@ def run_sessions(config: "AdaptationProtocolConfig", sessions: Sequence[Session]
             _WORKER.clear()
     else:
         with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn"), initializer=_init_session_worker,
-                                 initargs=(config.base, config.sensing, str(store_dir), config.context_s, 1)) as ex:
+                                 initargs=(config.base, config.sensing, str(store_dir), config.context_s,
+                                           config.merge_gap_s, 1)) as ex:
             for row in ex.map(_run_session, sessions):
                 rows.append(row)
                 bar.update(1)
@@ -260,7 +265,7 @@ def ground_truth_of(config: "AdaptationProtocolConfig", sessions: Sequence[Sessi
     return GroundTruth({s.session_id: session_recording(pool[s.participant], s.gestures, s.take)[1] for s in sessions})
 
 
-def build_test_set(config: AdaptationProtocolConfig) -> WindowDataset:
+def build_test_set(config: AdaptationProtocolConfig, progress: bool = True) -> WindowDataset:
     """Held-out 10-class windows of the adapt pool: takes after the deployment takes, or test-only participants."""
     from sim.dataset import DatasetConfig, build, make_tasks
 
@@ -274,7 +279,7 @@ def build_test_set(config: AdaptationProtocolConfig) -> WindowDataset:
                            config.participants)
         tasks = [t for t in tasks if t.take >= config.deploy_takes]
         role = f"takes {config.deploy_takes}.. of the deployed participants"
-    return build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers,
+    return build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers, progress=progress,
                  meta={"pool": "adapt", "role": "P4 held-out test: " + role})
 
 
@@ -307,7 +312,8 @@ def format_table4(results: dict) -> str:
         f"{results['config']['min_clip_s']:g} s rule (paper: {PAPER_COUNTS['clips_proposed']} -> {PAPER_COUNTS['clips_kept']})",
         f"verification: {c['labels_rejected']} labels rejected, {c['pseudo_clips']} clips used "
         f"({c['pseudo_windows']} windows) (paper: {PAPER_COUNTS['labels_rejected']} rejected, {PAPER_COUNTS['pseudo_clips']} used)",
-        f"gate: {'passed' if results['gate']['passed'] else 'REFUSED: ' + '; '.join(results['gate']['reasons'])}",
+        "gate: " + ("passed" if results["gate"]["passed"] else
+                    ("not run: " if results["gate"].get("ran") is False else "REFUSED: ") + "; ".join(results["gate"]["reasons"])),
     ]
     return "\n".join(lines)
 
@@ -330,13 +336,13 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
     n_segments = len(store.records())
     labeler = OracleLabeler(gt, OracleConfig(wrong_label_rate=config.wrong_label_rate,
                                              boundary_jitter_s=config.jitter_s, seed=config.seed))
-    lab = label_store(store, labeler, min_clip_s=config.min_clip_s)
+    lab = label_store(store, labeler, min_clip_s=config.min_clip_s, progress=progress)
     review = AutoReviewer(store, gt, accuracy=config.reviewer_accuracy, seed=config.seed).review()
     pseudo, export = verified_windows(store, ALL_CLASSES, min_clip_s=config.min_clip_s)
     pseudo.save(folder / "pseudo.npz")
     store.close()
 
-    test = build_test_set(config)
+    test = build_test_set(config, progress=progress)
     test.save(folder / "test.npz")
     test_role = test.meta["role"].split(": ", 1)[-1]
     rehearsal = WindowDataset.load(config.rehearsal)
@@ -349,7 +355,7 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
                        command=command, progress=progress)
         gate_info, gate_table, checkpoint = result.gate.to_dict(), format_gate(result.gate), result.checkpoint
     except AdaptationError as e:  # e.g. no verified clip of a new class: nothing to fine-tune on
-        gate_info, gate_table, checkpoint = {"passed": False, "reasons": [f"not run: {e}"]}, f"not run: {e}", None
+        gate_info, gate_table, checkpoint = {"passed": False, "ran": False, "reasons": [str(e)]}, f"not run: {e}", None
     t_adapt = time.perf_counter() - t0
 
     base_model, base_meta = load_model(config.base)
@@ -420,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--context-s", type=float, default=1.5,
                    help="seconds of video and skeleton the miner keeps before and after each uncertain span, so the "
                         "labeller sees whole gestures (the miner's pre/post roll)")
+    p.add_argument("--merge-gap-s", type=float, default=0.0,
+                   help="miner: also merge uncertain windows of a track this many seconds apart (0 = the paper's rule: "
+                        "only overlapping windows merge)")
     p.add_argument("--epochs", type=int, default=50, help="fine-tuning epochs (paper: 50)")
     p.add_argument("--lr", type=float, default=0.005, help="fine-tuning learning rate (paper: 0.005)")
     p.add_argument("--freeze-epochs", type=int, default=5, help="epochs with the backbone frozen (paper: 5)")
@@ -440,7 +449,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             base=args.base, rehearsal=args.rehearsal, participants=args.participants, deploy_takes=args.deploy_takes,
             test_takes=args.test_takes, test_participants=args.test_participants, sensing=args.sensing, seed=args.seed, workers=args.workers,
             wrong_label_rate=args.wrong_label_rate, jitter_s=args.jitter, reviewer_accuracy=args.reviewer_accuracy,
-            min_clip_s=args.min_clip_s, context_s=args.context_s, epochs=args.epochs, lr=args.lr, freeze_epochs=args.freeze_epochs,
+            min_clip_s=args.min_clip_s, context_s=args.context_s, merge_gap_s=args.merge_gap_s, epochs=args.epochs, lr=args.lr, freeze_epochs=args.freeze_epochs,
             batch_size=args.batch_size, out=args.out, install=args.install)
         folder, results = run(config, progress=not args.no_progress)
     except (ProtocolError, CheckpointMissing, AdaptationError, SegmentStoreError, ValueError) as e:

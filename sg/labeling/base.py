@@ -64,6 +64,7 @@ def label_store(
     min_clip_s: float = MIN_CLIP_S,
     segment_ids: Sequence[str] | None = None,
     relabel: bool = False,
+    progress: bool = True,
 ) -> LabelingSummary:
     """Label every healthy segment of a store (only unlabelled ones unless ``relabel``) and store the clips."""
     from tqdm import tqdm
@@ -71,7 +72,7 @@ def label_store(
     ids = list(segment_ids) if segment_ids is not None else [r.segment_id for r in store.records() if r.ok]
     n_seg = n_clips = n_kept = 0
     failed: list[str] = []
-    for sid in tqdm(ids, desc="labelling", unit="segment", leave=False, disable=len(ids) < 20):
+    for sid in tqdm(ids, desc="labelling", unit="segment", leave=False, disable=not progress or len(ids) < 20):
         if not relabel and store.labels(segment_id=sid):
             continue
         try:

@@ -75,3 +75,15 @@ def test_test_participants_are_never_deployed(tmp_path):
     assert sorted({s.participant for s in plan_sessions(cfg)}) == [0, 1, 2]
     with pytest.raises(ProtocolError, match="test-participants"):
         AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=2, test_participants=2)
+
+
+def test_table4_says_when_fine_tuning_did_not_run():
+    m = {"clips": 20, "accuracy": 0.35, "macro_f1": 0.28, "original_accuracy": 0.5, "new_accuracy": 0.0}
+    results = {"test": {"base": m, "fine_tuned": None},
+               "counts": {"sessions": 2, "session_seconds": 101.4, "segments": 20, "clips_proposed": 39, "clips_kept": 2,
+                          "labels_rejected": 0, "pseudo_clips": 2, "pseudo_windows": 20},
+               "config": {"min_clip_s": 3.0},
+               "gate": {"passed": False, "ran": False, "reasons": ["no window of the added classes"]}}
+    text = format_table4(results)
+    assert "| Overall 10-class clip accuracy | 35.0 | - | - | 64.6 | 87.9 | +23.3 |" in text
+    assert text.endswith("gate: not run: no window of the added classes")
