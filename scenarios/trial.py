@@ -9,7 +9,7 @@ decision timeout after the gesture's stroke, or at the hard time limit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
@@ -32,6 +32,11 @@ class TrialConfig:
     action_timeout_s: float = 12.0    # after the first action, how long it may take to finish
     settle_s: float = 0.2             # observe a little after the behaviour finished
     max_duration_s: float = 30.0      # hard limit of one trial, sim seconds
+    # The controller is armed at the gesture's onset, as an operator starts each live trial:
+    # perception runs from the first frame (full windows, settled face presence), but evidence
+    # from windows that began before the onset (the idle lead-in) is withheld from the policy,
+    # so a facing participant's lead-in idle is not answered as if it were the trial's gesture.
+    arm_at_onset: bool = True
 
     def __post_init__(self):
         lo, hi = self.distance_range_m
@@ -86,6 +91,17 @@ def placement(spec: TrialSpec, config: TrialConfig) -> float:
     return float(rng.uniform(*config.distance_range_m))
 
 
+def armed_view(people, arm_t: float, fps: float, window: int = 16) -> tuple:
+    """People as an armed controller sees them: predictions from windows begun before ``arm_t`` withheld."""
+    out = []
+    for p in people:
+        pred = p.prediction
+        if pred is not None and pred.t - (window - 1) / fps < arm_t - 1e-9:
+            p = replace(p, prediction=None, confident_label=None)
+        out.append(p)
+    return tuple(out)
+
+
 def _window_span(window, fps: float) -> tuple[float, float]:
     t_len = window.body.shape[0]
     return float(window.t_end - (t_len - 1) / fps), float(window.t_end)
@@ -113,6 +129,7 @@ def run_trial(
     fps = float(getattr(getattr(world, "config", None), "fps", 30.0))
     t0 = float(world.t)
     stroke = stroke_span(spec.recording)
+    window = int(getattr(getattr(getattr(stack, "config", None), "windows", None), "window", 16))
     for obs in observers:
         obs.begin_trial(spec, world)
 
@@ -146,8 +163,11 @@ def run_trial(
                 if target is None or prediction.track_id == target:
                     start, end = _window_span(window, fps)
                     windows.append(WindowScore(start - t0, end - t0, np.asarray(prediction.fused), tuple(prediction.classes)))
-            observation = make_observation(output, world.robot.state(), last_action_t)
-            command = policy.decide(observation, float(world.t))
+            command = None
+            if config.arm_at_onset is False or now >= stroke[0]:
+                people = armed_view(output.people, t0 + stroke[0], fps, window) if config.arm_at_onset else output.people
+                observation = make_observation(replace(output, people=people), world.robot.state(), last_action_t)
+                command = policy.decide(observation, float(world.t))
             if command is not None and command.behavior is not Behavior.NONE:
                 world.robot.execute(command)
                 actions.append((now, command.behavior))
