@@ -129,7 +129,7 @@ def run_trial(
     fps = float(getattr(getattr(world, "config", None), "fps", 30.0))
     t0 = float(world.t)
     stroke = stroke_span(spec.recording)
-    window = int(getattr(getattr(getattr(stack, "config", None), "windows", None), "window", 16))
+    window_len = int(getattr(getattr(getattr(stack, "config", None), "windows", None), "window", 16))
     for obs in observers:
         obs.begin_trial(spec, world)
 
@@ -165,7 +165,7 @@ def run_trial(
                     windows.append(WindowScore(start - t0, end - t0, np.asarray(prediction.fused), tuple(prediction.classes)))
             command = None
             if config.arm_at_onset is False or now >= stroke[0]:
-                people = armed_view(output.people, t0 + stroke[0], fps, window) if config.arm_at_onset else output.people
+                people = armed_view(output.people, t0 + stroke[0], fps, window_len) if config.arm_at_onset else output.people
                 observation = make_observation(replace(output, people=people), world.robot.state(), last_action_t)
                 command = policy.decide(observation, float(world.t))
             if command is not None and command.behavior is not Behavior.NONE:
