@@ -85,3 +85,14 @@ def test_stroke_span_and_placement():
     assert 2.0 <= d <= 2.5 and d == placement(spec, TrialConfig())
     with pytest.raises(ValueError, match="distance_range_m"):
         TrialConfig(distance_range_m=(0.5, 2.0))
+
+
+def test_lead_in_idle_is_not_answered_before_the_gesture_onset(kinematic_world, scripted):
+    # a facing participant idling confidently before the stroke: armed at onset, the robot waits for the gesture
+    world = kinematic_world()
+    rec = run(world, scripted(lambda t, tid: ("idle", 0.95) if t < 1.3 else ("wave", 0.95)), "wave")
+    assert [c.behavior.value for c in world.robot.executed] == ["wave_back"] and rec.success
+    unarmed = kinematic_world()
+    rec = run(unarmed, scripted(lambda t, tid: ("idle", 0.95) if t < 1.3 else ("wave", 0.95)), "wave",
+              TrialConfig(arm_at_onset=False))
+    assert unarmed.robot.executed[0].behavior.value == "approach" and not rec.success
