@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from sg.robot import SOCIAL_DISTANCE_M
+from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 from sim.g1 import ARM_MOTIONS, STAND_CTRL, gait_targets
 
@@ -71,7 +71,7 @@ class SimRobot:
             return
         if b in APPROACHING_BEHAVIORS:
             self._target = self._resolve_target(command.track_id)
-            self._stop_at = max(float(command.stop_at), SOCIAL_DISTANCE_M)
+            self._stop_at = approach_stop_distance(command.stop_at)
             self._approaching = self._target is not None
             if not self._approaching and b != Behavior.APPROACH:
                 self._arm_start = self.t  # nobody to walk to: perform the gesture in place

@@ -49,7 +49,7 @@ from sg.hardware.g1_link import (
     RobotLink,
     UnitreeSdkLink,
 )
-from sg.robot import SOCIAL_DISTANCE_M
+from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 
 log = logging.getLogger(__name__)
@@ -210,7 +210,7 @@ class G1Robot:
             approach = command.behavior in APPROACHING_BEHAVIORS
             plan = _Plan(command, now, approach)
             if approach:
-                stop_at = max(float(command.stop_at), self.config.social_distance_m)
+                stop_at = max(approach_stop_distance(command.stop_at), self.config.social_distance_m)
                 target = float(command.target_distance)
                 if not math.isfinite(target):
                     person = self._people.get(command.track_id) if command.track_id is not None else None
@@ -248,7 +248,7 @@ class G1Robot:
     def _approach_step(self, now: float, dt: float, plan: _Plan) -> None:
         cfg = self.config
         cmd = plan.command
-        stop_at = max(float(cmd.stop_at), cfg.social_distance_m)
+        stop_at = max(approach_stop_distance(cmd.stop_at), cfg.social_distance_m)
         if now - self._last_fresh > cfg.watchdog_s:
             self._halt(now, f"watchdog: no fresh prediction for {now - self._last_fresh:.2f} s")
             return

@@ -121,7 +121,8 @@ def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
     trace = Trace(robot)
     try:
         spec = TrialSpec(index=0, participant=rec.participant, gesture="stop", take=0, recording=rec, seed=1, distance_m=2.5)
-        record = run_trial(world, stack, ConservativePolicy(), spec, TrialConfig(settle_s=1.0), observers=[trace],
+        # Armed from the start: the beckon comes in what would be a live trial's lead-in.
+        record = run_trial(world, stack, ConservativePolicy(), spec, TrialConfig(settle_s=1.0, arm_at_onset=False), observers=[trace],
                            sensing="ground-truth")
         behaviors = [c.behavior for c in trace.commands]
         assert behaviors[0] == Behavior.APPROACH and Behavior.HALT in behaviors

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from sg.robot import approach_stop_distance
 from sg.types import Behavior, Command
 from sim.g1 import ARM_MOTIONS, JOINT_NAMES
 from sim.world import PersonSpec, World, WorldConfig
@@ -37,7 +38,7 @@ def test_approach_stops_at_the_commanded_distance_never_closer_than_1m(world, re
     world.robot.execute(Command(Behavior.APPROACH, 0.0, None, target_distance=3.0, stop_at=stop_at))
     closest, fastest = _run(world, 8.0)
     final = world.person_distance(0)
-    assert final == pytest.approx(max(stop_at, 1.0), abs=0.02)
+    assert final == pytest.approx(approach_stop_distance(stop_at), abs=0.02)
     assert closest >= 1.0
     assert fastest <= world.robot.config.max_speed + 1e-9
     assert not world.robot.state().moving and not world.robot.state().busy
@@ -110,6 +111,6 @@ def test_handshake_approaches_then_shakes(world, recording_factory):
         world.step()
         moving_elbow.append((world.robot.state().moving, world.data.qpos[adr]))
     arrived = [k for k, (mv, _) in enumerate(moving_elbow) if not mv and k > 5][0]
-    assert world.person_distance(0) == pytest.approx(1.0, abs=0.02)
+    assert world.person_distance(0) == pytest.approx(approach_stop_distance(1.0), abs=0.02)
     after = np.array([q for _, q in moving_elbow[arrived:]])
     assert after.min() < 0.7 and np.ptp(after) > 0.5

@@ -10,7 +10,7 @@ import pytest
 
 from sg.hardware.g1 import G1Robot, G1RobotConfig, upper_body_targets
 from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, DryRunLink
-from sg.robot import Robot
+from sg.robot import Robot, approach_stop_distance
 from sg.types import Behavior, Command
 
 DT = 1.0 / 30.0
@@ -73,7 +73,7 @@ def test_approach_walks_within_limits_and_stops_at_the_social_distance(robot):
     assert vx.max() <= 0.3 + 1e-9 and vx.min() >= 0.0
     assert np.all(np.diff(vx[: np.argmax(vx) + 1]) <= 0.5 / 30 + 1e-9)  # acceleration limit while speeding up
     assert all(m[1] == 0.0 and abs(m[2]) <= 0.5 and m[3] == 0.5 for m in moves)
-    assert 1.0 <= scene.distance <= 1.06
+    assert approach_stop_distance(1.0) <= scene.distance <= approach_stop_distance(1.0) + 0.06
     s = robot.state()
     assert not s.moving and not s.busy and s.behavior == Behavior.APPROACH
     assert robot.link.calls[-1][0] == "stop_move"
