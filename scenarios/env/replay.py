@@ -1,8 +1,8 @@
 """Fast mode: replay recorded perception traces and simulate the robot with a kinematic model.
 
 Perception is replayed as it was recorded with a robot that stood still; the robot's own motion
-is simulated, so every distance the controller sees and the ground-truth distance shrink by
-the distance the robot has travelled toward the person. What the replay cannot reproduce: how
+is simulated, so the ground-truth distance shrinks by the distance the robot has travelled
+toward the person, and the perceived distance by the same proportion (its error is relative). What the replay cannot reproduce: how
 the person would look from closer (the recognizer sees the recorded windows) and a person who
 reacts to the robot. After the recording ends, the last frame is held (no new predictions).
 """
@@ -106,6 +106,11 @@ class TraceReplay:
     def _row(self) -> int:
         return min(self._i, self._n - 1)
 
+    @property
+    def _held_s(self) -> float:
+        """How long the last frame has been held: the person stays in view, still tracked."""
+        return max(self._i - (self._n - 1), 0) / self.fps
+
     def perceive(self) -> tuple[tuple[PersonState, ...], int | None, list[Prediction]]:
         """The target person as recorded, seen from where the robot is now."""
         f, i = self._frames, self._row
@@ -118,10 +123,17 @@ class TraceReplay:
         person = PersonState(
             track_id=int(f["track_id"][i]), prediction=prediction,
             confident_label=self.classes[confident] if confident >= 0 else None,
-            face_present=bool(self._face[i]), distance=float(f["distance"][i]) - self.robot.travelled,
-            xyxy=f["xyxy"][i].copy(), last_seen=float(f["last_seen"][i]), face_score=float(f["face_score"][i]),
+            face_present=bool(self._face[i]), distance=self._perceived_distance(i),
+            xyxy=f["xyxy"][i].copy(), last_seen=float(f["last_seen"][i]) + self._held_s, face_score=float(f["face_score"][i]),
         )
         return (person,), person.track_id, [prediction] if fresh else []
+
+    def _perceived_distance(self, i: int) -> float:
+        """The recorded distance estimate scaled to where the robot is now (its error is relative)."""
+        recorded, true = float(self._frames["distance"][i]), self._true[i]
+        if not (math.isfinite(recorded) and true > 0):
+            return recorded
+        return recorded * (true - self.robot.travelled) / true
 
     def execute(self, command: Command) -> None:
         """Send a command to the kinematic robot."""

@@ -22,7 +22,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from scenarios.metrics import TrialRecord, WindowScore, expected_behavior, score_trial
-from scenarios.trial import TrialConfig
+from scenarios.trial import TrialConfig, armed_view
 from sg.control import GreeterObservation, PersonState
 from sg.robot import SOCIAL_DISTANCE_M
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, Prediction, RobotState
@@ -130,14 +130,25 @@ class Session:
         """Trial clock, seconds."""
         return self.trial.frame / self.backend.fps
 
+    @property
+    def armed(self) -> bool:
+        """Whether the controller may act now (``TrialConfig.arm_at_onset``: from the stroke's start)."""
+        return not getattr(self.timing, "arm_at_onset", False) or self.t >= self.trial.info.stroke[0]
+
+    def _view(self) -> tuple[PersonState, ...]:
+        """People as the armed controller sees them: lead-in windows withheld, as scenarios.trial does."""
+        if not getattr(self.timing, "arm_at_onset", False):
+            return self.people
+        return armed_view(self.people, self.trial.info.stroke[0], self.backend.fps, self.backend.window)
+
     def observation(self) -> GreeterObservation:
         """What a greeter policy sees now."""
-        return GreeterObservation(t=self.t, people=self.people, target=self.target,
+        return GreeterObservation(t=self.t, people=self._view(), target=self.target,
                                   robot=self.backend.robot_state(), last_action_t=self.trial.last_action_t)
 
     def target_person(self) -> PersonState | None:
-        """The focused person now, or None."""
-        for p in self.people:
+        """The focused person now, as the controller sees them, or None."""
+        for p in self._view():
             if p.track_id == self.target:
                 return p
         return None
@@ -147,7 +158,7 @@ class Session:
     def command(self, command: Command | None) -> float:
         """Send a command to the robot; returns the reward it earned now."""
         tr = self.trial
-        if command is None or tr.ended or Behavior(command.behavior) is Behavior.NONE:
+        if command is None or tr.ended or Behavior(command.behavior) is Behavior.NONE or not self.armed:
             return 0.0
         behavior = Behavior(command.behavior)
         if behavior in APPROACHING_BEHAVIORS and not command.stop_at >= SOCIAL_DISTANCE_M:
@@ -248,7 +259,7 @@ def run_policy_trials(session: Session, policy, indices: Sequence[int], rng: np.
         session.begin(int(index), rng)
         policy.reset()
         while not session.trial.ended:
-            if session.trial.frame % decide_every == 0:
+            if session.trial.frame % decide_every == 0 and session.armed:
                 total += session.command(policy.decide(session.observation(), session.t))
             total += session.tick()
         records.append(session.record())

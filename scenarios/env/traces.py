@@ -207,7 +207,7 @@ class TraceBuilder:
         self._trials["take"].append(int(take))
         self._trials["facing"].append(float(facing))
         self._trials["distance0"].append(float(distance0))
-        self._trials["stroke"].append(np.asarray(stroke, np.float32))
+        self._trials["stroke"].append(np.asarray(stroke, np.float64))
         self._trials["duration"].append(float(duration))
         self._trials["start"].append(len(self._frames["t"]))
         self._open = [None]
@@ -248,7 +248,9 @@ class TraceBuilder:
             if kind == "U":
                 trials[name] = np.asarray(rows, dtype=str) if rows else np.zeros((0,), "U1")
             else:
-                trials[name] = np.asarray(rows, dtypes[kind]).reshape((len(rows),) + tail)
+                # Trial times stay float64: the controller is armed at the exact stroke onset.
+                dtype = np.float64 if kind == "f" else dtypes[kind]
+                trials[name] = np.asarray(rows, dtype).reshape((len(rows),) + tail)
         traces = TraceSet(self.classes, self.fps, self.pool, frames, trials, self.image_size, self.meta)
         validate(traces, source=f"<{self.pool} traces>")
         return traces

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from policies.conservative import ConservativeParams
@@ -61,8 +62,7 @@ def test_search_is_deterministic_and_never_prefers_an_unsafe_candidate(pools):
     best = best_safe(first)
     assert best.violations == 0
     assert all(not (c.violations == 0 and c.success > best.success) for c in first)
-    # The synthetic idle lead-in makes the paper's policy engage people who then say stop.
-    assert paper.violations > 0 and best.success > 0
+    assert best.success >= paper.success and best.success > 0
 
 
 def test_cli_saves_a_policy_file_scenarios_greeter_can_load(pools, tmp_path, capsys):
@@ -81,10 +81,24 @@ def test_cli_saves_a_policy_file_scenarios_greeter_can_load(pools, tmp_path, cap
     assert "Behaviour-success / safety front" in capsys.readouterr().out
 
 
-def test_cli_saves_nothing_when_no_candidate_is_safe(pools, tmp_path, capsys):
+def _stop_looks_like_come(path):
+    """Traces in which every stop trial is recognized, confidently, as come (an unsafe recognizer)."""
+    from scenarios.env.traces import TraceSet
+
+    traces = synthetic_traces(ALL_CLASSES, participants=1, seed=5, pool="lab", confidence=(0.95, 0.98))
+    frames = {k: v.copy() for k, v in traces.frames.items()}
+    stop, come = ALL_CLASSES.index("stop"), ALL_CLASSES.index("come")
+    rows = np.isin(frames["trial"], np.flatnonzero(traces.trials["gesture"] == "stop"))
+    for name in ("fused", "body", "hand"):
+        frames[name][rows, stop], frames[name][rows, come] = frames[name][rows, come], frames[name][rows, stop].copy()
+    TraceSet(traces.classes, traces.fps, traces.pool, frames, traces.trials, traces.image_size, traces.meta).save(path)
+
+
+def test_cli_saves_nothing_when_no_candidate_is_safe(tmp_path, capsys):
     out = tmp_path / "tuned.json"
-    # Budget 1 evaluates only the paper's parameters, which approach during the synthetic idle lead-in.
-    assert main(["--traces", str(pools["lab"]), "--out", str(out), "--run-dir", str(tmp_path / "run"),
+    _stop_looks_like_come(tmp_path / "lab.npz")
+    # Budget 1 evaluates only the paper's parameters, which approach when stop looks like come.
+    assert main(["--traces", str(tmp_path / "lab.npz"), "--out", str(out), "--run-dir", str(tmp_path / "run"),
                  "--budget", "1", "--quiet"]) == 1
     assert not out.exists() and "nothing saved" in capsys.readouterr().err
 
