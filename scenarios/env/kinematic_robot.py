@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from sg.robot import SOCIAL_DISTANCE_M
+from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 from sim.g1 import ARM_MOTIONS
 from sim.robot import SimRobotConfig
@@ -76,7 +76,7 @@ class KinematicRobot:
         if behavior in (Behavior.HALT, Behavior.WAIT):
             self.speed, self._approaching = 0.0, False
         elif behavior in APPROACHING_BEHAVIORS:
-            self._stop_at = max(float(command.stop_at), SOCIAL_DISTANCE_M)
+            self._stop_at = approach_stop_distance(command.stop_at)
             self._approaching = True
         else:
             self._approaching = False

@@ -129,7 +129,9 @@ def test_approach_stops_at_the_commanded_distance_and_never_closer():
         total += session.tick()
     record = session.record()
     assert record.first_action == "approach" and record.success
-    assert 1.0 <= record.min_distance_m <= 1.0 + 0.01 + 0.005 + 1e-6   # safety margin, arrival tolerance
+    from sg.robot import approach_stop_distance
+
+    assert 1.0 <= record.min_distance_m <= approach_stop_distance(1.0) + 0.005 + 1e-6   # arrival tolerance
     assert total == RewardConfig().correct
 
 
@@ -148,7 +150,9 @@ def test_kinematic_robot_halts_at_once_and_plays_arm_motions_after_arriving():
         robot.advance(1 / 30, 2.0 - robot.travelled)
         steps += 1
     arm_s = robot.config.arm_durations["handshake"]
-    assert 1.0 <= 2.0 - robot.travelled <= 1.0 + robot.config.safety_margin + robot.config.arrive_tol + 1e-9
+    from sg.robot import approach_stop_distance
+
+    assert 1.0 <= 2.0 - robot.travelled <= approach_stop_distance(1.0) + robot.config.arrive_tol + 1e-9
     assert steps / 30 > arm_s   # walked, then shook hands
 
 
