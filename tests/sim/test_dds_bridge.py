@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 import types
 
 import numpy as np
@@ -177,14 +178,15 @@ def test_lowstate_goes_out_and_arm_sdk_comes_in_over_dds(dds_world):
         for _ in range(60):
             person.last_seen = float(world.t)
             robot.observe(float(world.t), [person], fresh_prediction=True)
+            seen = len(states)
             world.step()
             peak = max(peak, robot.loco._arm_w)
+            # The subscriber keeps only the last 10 samples: let each step's rt/lowstate arrive before the
+            # next is published, or an unloaded machine outruns the reader and the salute is never seen.
+            deadline = time.monotonic() + 0.5
+            while len(states) <= seen and time.monotonic() < deadline:
+                time.sleep(0.001)
         assert robot.loco.arm_sdk_messages > 20 and peak > 0.9   # the salute streamed over rt/arm_sdk
-        import time
-
-        deadline = time.monotonic() + 2.0
-        while not states and time.monotonic() < deadline:
-            time.sleep(0.01)
         assert states, "no rt/lowstate message arrived"
         raised = [s.motor_state[22].q for s in states]   # right shoulder pitch: 0.2 at stand, -1.35 saluting
         assert min(raised) < -1.0 and max(raised) == pytest.approx(0.2, abs=1e-3)
