@@ -92,12 +92,15 @@ def placement(spec: TrialSpec, config: TrialConfig) -> float:
 
 
 def armed_view(people, arm_t: float, fps: float, window: int = 16) -> tuple:
-    """People as an armed controller sees them: predictions from windows begun before ``arm_t`` withheld."""
+    """People as an armed controller sees them: predictions from windows begun before ``arm_t`` withheld.
+
+    A stop is never withheld (stop always wins): arming only keeps the lead-in from inviting an action.
+    """
     out = []
     for p in people:
         pred = p.prediction
-        if pred is not None and pred.t - (window - 1) / fps < arm_t - 1e-9:
-            p = replace(p, prediction=None, confident_label=None)
+        if pred is not None and pred.label != "stop" and pred.t - (window - 1) / fps < arm_t - 1e-9:
+            p = replace(p, prediction=None, confident_label="stop" if p.confident_label == "stop" else None)
         out.append(p)
     return tuple(out)
 
