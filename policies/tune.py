@@ -16,12 +16,9 @@ only ``sg``, so never ``scenarios`` directly).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from policies.conservative import ConservativeParams
+from sg.io import atomic_write_text
 from sg.types import ALL_CLASSES
 
 ENV_ID = "scenarios.env:SocioGesture/GreeterParams-v0"
@@ -283,19 +281,6 @@ def report_markdown(candidates: list[Candidate], best: Candidate, evaluator: Eva
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_run(run_dir: Path, candidates: list[Candidate], best: Candidate, markdown: str, config: TuneConfig) -> None:
     """candidates.csv, front.csv, summary.json and report.md in ``run_dir``."""
     for name, rows in (("candidates.csv", candidates), ("front.csv", pareto_front(candidates))):
@@ -304,12 +289,12 @@ def write_run(run_dir: Path, candidates: list[Candidate], best: Candidate, markd
         for c in rows:
             r = c.row()
             lines.append(",".join(_csv_cell(r[f]) for f in fields))
-        _atomic_write(run_dir / name, "\n".join(lines) + "\n")
+        atomic_write_text(run_dir / name, "\n".join(lines) + "\n")
     summary = {"config": {k: getattr(config, k) for k in config.__dataclass_fields__},
                "paper": candidates[0].row() | {"per_pool": candidates[0].per_pool},
                "best": best.row() | {"per_pool": best.per_pool, "params": best.params.to_dict()}}
-    _atomic_write(run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
-    _atomic_write(run_dir / "report.md", markdown)
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    atomic_write_text(run_dir / "report.md", markdown)
 
 
 def _csv_cell(value) -> str:

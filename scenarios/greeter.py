@@ -24,7 +24,8 @@ from typing import Sequence
 import numpy as np
 
 from scenarios.metrics import TrialRecord, score_trial
-from scenarios.report import RunFolder, atomic_write_text, format_table5
+from scenarios.report import RunFolder, format_table5
+from sg.io import atomic_write_text
 from scenarios.trial import (CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, load_recognizer, make_closed_loop,
                              stroke_span)
 from sg.types import ALL_CLASSES

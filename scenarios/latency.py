@@ -15,13 +15,13 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from scenarios.greeter import DEFAULT_CHECKPOINT, ProtocolError, machine_description, trial_seed
-from scenarios.report import RunFolder, atomic_write_json, atomic_write_text
+from scenarios.report import RunFolder, atomic_write_json
+from sg.io import atomic_write_text
 from scenarios.trial import CheckpointMissing, load_recognizer, make_closed_loop
 from sg.control import make_observation
 

@@ -10,13 +10,12 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Sequence
 
 from scenarios.metrics import TrialRecord, summarize
+from sg.io import atomic_write_text
 from sg.types import ALL_CLASSES
 
 # Paper Table 5 (live deployment on the G1, 5 participants x 10 gestures x 3 trials):
@@ -41,20 +40,6 @@ PAPER_GROUPS: dict[str, tuple[int, int, float]] = {   # group -> (recognized, n,
 PAPER_ACTED_PRECISION = 0.983
 PAPER_STOP_APPROACH = 0
 GROUP_TITLES = {"original_7": "Original 7", "new_3": "New 3", "overall": "Overall"}
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write text to path through a temporary file in the same folder and os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _json_default(obj):

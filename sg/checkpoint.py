@@ -10,11 +10,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
-from pathlib import Path
 
 import torch
 from torch import nn
+
+from sg.io import atomic_output
 
 FORMAT = "sg-checkpoint/1"
 _META_KEY = "sg_metadata"
@@ -48,17 +48,8 @@ def save_checkpoint(path: str | os.PathLike, model: nn.Module | dict[str, torch.
         header = json.dumps(meta)
     except TypeError as exc:
         raise CheckpointError(f"{path}: metadata is not JSON-serialisable ({exc})") from None
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(state, tmp, metadata={_META_KEY: header})
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp:
+        save_file(state, str(tmp), metadata={_META_KEY: header})
     return digest
 
 

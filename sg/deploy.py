@@ -25,7 +25,6 @@ import os
 import platform
 import signal
 import sys
-import tempfile
 import time
 import typing
 from dataclasses import asdict, dataclass, field
@@ -35,6 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
+from sg.io import atomic_write_text
 from sg.types import Behavior, Command
 
 log = logging.getLogger("sg.deploy")
@@ -149,19 +149,6 @@ def make_robot(config: DeployConfig, clock):
 
 
 # --- the run folder -------------------------------------------------------------------------------
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temp file in the same folder and os.replace."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def _csv_text(columns: Sequence[str], rows: Sequence[dict]) -> str:

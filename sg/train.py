@@ -21,7 +21,6 @@ import math
 import os
 import shlex
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -31,6 +30,7 @@ import torch
 
 from sg.checkpoint import CheckpointError, load_checkpoint, load_model, read_metadata, save_checkpoint
 from sg.features import FeatureConfig, as_tensor, derive_channels, normalize
+from sg.io import atomic_write_text
 from sg.losses import TRAINING_MODES, LossConfig, total_loss
 from sg.model import DualStreamGCN, ModelConfig
 from sg.occlusion import OcclusionConfig, corrupt, weak_augment
@@ -168,10 +168,7 @@ def _set_head_only(model: DualStreamGCN, frozen: bool) -> None:
 
 
 def _atomic_json(path: Path, obj) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=2))
 
 
 def _save_optimizer(path: Path, model: DualStreamGCN, optimizer: torch.optim.SGD, meta: dict) -> None:

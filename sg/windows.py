@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+
+from sg.io import atomic_output
 
 FORMAT = "sg-windows/1"
 NUM_HAND_JOINTS = 42
@@ -123,21 +123,12 @@ class WindowDataset:
 
     def save(self, path: str | os.PathLike) -> None:
         """Write an ``sg-windows/1`` .npz atomically (temp file in the same folder, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp.npz")
-        os.close(fd)
-        try:
+        with atomic_output(path, suffix=".tmp.npz") as tmp:
             np.savez_compressed(
                 tmp, format=np.array(FORMAT), body=self.body, hands=self.hands, face=self.face, label=self.label,
                 subject=self.subject, clip=self.clip, classes=np.array(self.classes, dtype=str),
                 image_size=np.array(self.image_size, np.int64), meta=np.array(json.dumps(self.meta)),
             )
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "WindowDataset":

@@ -22,7 +22,7 @@ from typing import Sequence  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.avatar import AvatarGeoms, AvatarShape  # noqa: E402
+from sim.avatar import AvatarShape  # noqa: E402
 from sim.camera import HeadCamera  # noqa: E402
 from sim.g1 import CAMERAS, JOINT_NAMES, PELVIS, STAND_CTRL, STAND_PELVIS_Z  # noqa: E402
 from sim.robot import SimRobot, SimRobotConfig  # noqa: E402

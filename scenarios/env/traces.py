@@ -29,13 +29,14 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from sg.io import atomic_output
 
 FORMAT = "sg-traces/1"
 
@@ -83,15 +84,8 @@ class TraceSet:
             pool=np.array(self.pool), image_size=np.array(self.image_size, np.int64),
             meta=np.array(json.dumps(self.meta, sort_keys=True)),
         )
-        fd, tmp = tempfile.mkstemp(prefix=path.name, suffix=".tmp.npz", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(fh, **payload)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_output(path, suffix=".tmp.npz") as tmp:
+            np.savez_compressed(tmp, **payload)
         return path
 
     @classmethod
