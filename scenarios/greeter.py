@@ -327,8 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gestures", nargs="+", default=list(ALL_CLASSES), metavar="GESTURE",
                    help=f"gestures to run (default all 10): {' '.join(ALL_CLASSES)}")
     p.add_argument("--seed", type=int, default=0, help="seed of placements, sensor noise and rendering; same seed, same run")
-    p.add_argument("--workers", type=int, default=1,
-                   help="worker processes; trials are independent, results do not depend on this number")
+    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes (default: 2, or 1 on a one-core machine); trials are independent, "
+                        "results do not depend on this number")
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="rendered: keypoints from the rendered head camera (depth/segmentation visibility + noise); "
                         "ground-truth: projected keypoints without occlusion or noise, to separate recognizer "
