@@ -333,7 +333,23 @@ def camera_geometry(world) -> dict:
     return {"image_width": int(intr.width), "hfov_rad": math.radians(intr.hfov_deg)}
 
 
-class DdsG1Robot:
+class _LocoPose:
+    """The base pose World reads for distances: the stand-in locomotion's ground truth."""
+
+    loco: SimLocomotion
+
+    @property
+    def xy(self) -> np.ndarray:
+        """Ground-truth base position."""
+        return self.loco.xy
+
+    @property
+    def yaw(self) -> float:
+        """Ground-truth base heading."""
+        return self.loco.yaw
+
+
+class DdsG1Robot(_LocoPose):
     """world.robot for DDS runs: sg Robot calls go to a G1Robot over DDS; the world steps the stand-in locomotion."""
 
     def __init__(self, world, config: DdsBridgeConfig = DdsBridgeConfig(), robot_config: G1RobotConfig | None = None,
@@ -380,16 +396,6 @@ class DdsG1Robot:
         self.bridge.publish()
         self.client.tick(t)
         return self.loco.update(t, dt)
-
-    @property
-    def xy(self) -> np.ndarray:
-        """Ground-truth base position (what World reads for distances)."""
-        return self.loco.xy
-
-    @property
-    def yaw(self) -> float:
-        """Ground-truth base heading."""
-        return self.loco.yaw
 
     def close(self) -> None:
         """StopMove and release the DDS endpoints."""
@@ -467,7 +473,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-class _ServedRobot:
+class _ServedRobot(_LocoPose):
     """world.robot when another process is the robot backend: only the locomotion and the bridge run here."""
 
     def __init__(self, world, loco: SimLocomotion, bridge: DdsBridge):
@@ -479,14 +485,6 @@ class _ServedRobot:
     def update(self, t: float, dt: float) -> np.ndarray:
         self.bridge.publish()
         return self.loco.update(t, dt)
-
-    @property
-    def xy(self) -> np.ndarray:
-        return self.loco.xy
-
-    @property
-    def yaw(self) -> float:
-        return self.loco.yaw
 
 
 if __name__ == "__main__":
