@@ -6,13 +6,15 @@
    gestures as in the paper). The rendered head camera feeds the perception stack and the
    SegmentMiner saves uncertain segments (u > 0.3) with their RGB clips. The robot holds its
    position during deployment sessions, so the whole session stays in view (acting on
-   gestures is P5's subject, ``scenarios.greeter``).
+   gestures is P5's subject, ``scenarios.greeter``); because it does not react, people keep
+   each gesture up a little longer than in the lab (U(0, ``--sustain-s``) s more per gesture).
 2. Labelling: the oracle labeler splits each segment at the scripted ground-truth boundaries
    with boundary jitter and 5.6% wrong labels; clips under 3 s are dropped.
 3. Verification: the automatic reviewer rejects labels that disagree with the ground truth
    (at ``--reviewer-accuracy``).
-4. Adaptation: ``sg.adapt`` expands 7 -> 10, fine-tunes on the rehearsal windows plus the
-   verified pseudo-labelled windows and gates the candidate on held-out clips.
+4. Adaptation: ``sg.adapt`` expands 7 -> 10, fine-tunes on a class-balanced rehearsal memory of
+   the original lab windows (``--rehearsal-clips`` per class) plus the verified pseudo-labelled
+   windows, and gates the candidate on held-out clips of both.
 5. Test: base and fine-tuned model on the held-out 10-class test set (other takes of the adapt
    pool), clip by clip, printed in the layout of Table 4 beside the paper's numbers.
 
@@ -49,8 +51,9 @@ from sg.labeling.review import AutoReviewer
 from sg.segments.dataset import verified_windows
 from sg.segments.miner import SegmentMiner
 from sg.segments.store import SegmentStore, SegmentStoreError, atomic_write_bytes
+from sg.train import TrainConfigError, select_classes
 from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
-from sg.windows import WindowDataset
+from sg.windows import WindowDataset, WindowDatasetError
 
 # Paper Table 4 (real robot, 5 held-out subjects) and §4.3 counts: reference only, never copied into a result.
 PAPER_TABLE4 = {
@@ -66,7 +69,7 @@ class AdaptationProtocolConfig:
     base: str
     rehearsal: str
     participants: int = 5
-    deploy_takes: int = 2
+    deploy_takes: int = 4
     test_takes: int = 2
     test_participants: int = 0   # > 0: the last K participants are test-only (the paper's disjoint test subjects)
     sensing: str = "rendered"
@@ -78,6 +81,8 @@ class AdaptationProtocolConfig:
     min_clip_s: float = MIN_CLIP_S
     context_s: float = 1.5    # video (and skeleton) kept before and after each uncertain span
     merge_gap_s: float = 0.0  # 0 = the paper's rule: uncertain windows merge only when they overlap
+    sustain_s: float = 1.5    # each deployment gesture is kept up U(0, sustain_s) s longer than a lab take
+    rehearsal_clips: int | None = 30  # rehearsal memory, clips per original class (None: all of --rehearsal)
     epochs: int = 50
     lr: float = 0.005
     freeze_epochs: int = 5
@@ -91,10 +96,14 @@ class AdaptationProtocolConfig:
                 raise ProtocolError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.sensing not in ("rendered", "ground-truth"):
             raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
+        if self.sustain_s < 0 or (self.rehearsal_clips is not None and self.rehearsal_clips < 1):
+            raise ProtocolError(f"--sustain-s must be >= 0 and --rehearsal-clips >= 1, got {self.sustain_s}, "
+                                f"{self.rehearsal_clips}")
         if not 0 <= self.test_participants < self.participants:
             raise ProtocolError(f"--test-participants must be in [0, --participants), got {self.test_participants}")
         if not Path(self.rehearsal).is_file():
-            raise ProtocolError(f"--rehearsal {self.rehearsal}: file not found")
+            raise ProtocolError(f"--rehearsal {self.rehearsal}: file not found (build the lab pool's windows with "
+                                "python -m sim.dataset --pool lab --out data/lab.npz)")
 
 
 Interval = tuple[float, float, str]
@@ -127,16 +136,21 @@ def merge_intervals(intervals: Sequence[Interval]) -> list[Interval]:
     return out
 
 
-def session_recording(participant, gestures: Sequence[str], take: int, crossfade_s: float = 0.3):
+def session_recording(participant, gestures: Sequence[str], take: int, crossfade_s: float = 0.3,
+                      sustain_s: Sequence[float] | None = None):
     """(recording, ground truth): one take of each gesture back to back, as one continuous performance.
 
     Each take starts where the previous one ended: the difference between the last pose of one
-    take and the first pose of the next decays linearly over ``crossfade_s``.
+    take and the first pose of the next decays linearly over ``crossfade_s``. ``sustain_s[i]``
+    keeps gesture i going that much longer than its lab take (``perform``'s sustain).
     """
     from sim.motion.gestures import perform
     from sim.motion.recording import UNLABELED, Recording, validate_recording
 
-    takes = [perform(participant, g, take) for g in gestures]
+    sustain = [float(x) for x in sustain_s] if sustain_s else [0.0] * len(gestures)
+    if len(sustain) != len(gestures):
+        raise ProtocolError(f"session_recording: {len(sustain)} sustain values for {len(gestures)} gestures")
+    takes = [perform(participant, g, take, sustain_s=x) for g, x in zip(gestures, sustain)]
     fps = float(takes[0].fps)
     n_fade = max(1, int(round(crossfade_s * fps)))
     joints, phases, truth = [], [], []
@@ -169,10 +183,11 @@ class Session:
     gestures: tuple[str, ...]
     seed: int
     distance_m: float
+    sustain_s: tuple[float, ...] = ()   # per gesture: how much longer than the lab take it is kept up
 
 
 def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
-    """participants x deploy takes sessions; gesture order and distance drawn from each session's seed."""
+    """participants x deploy takes sessions; gesture order, distance and sustains drawn from each session's seed."""
     out = []
     for p in range(config.participants - config.test_participants):
         for take in range(config.deploy_takes):
@@ -180,7 +195,9 @@ def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
             seed = trial_seed(config.seed, i)
             rng = np.random.default_rng(seed)
             order = tuple(ALL_CLASSES[k] for k in rng.permutation(len(ALL_CLASSES)))
-            out.append(Session(f"session-{i:03d}", p, take, order, seed, float(rng.uniform(2.0, 2.5))))
+            distance = float(rng.uniform(2.0, 2.5))
+            sustain = tuple(round(float(x), 3) for x in rng.uniform(0.0, config.sustain_s, len(order)))
+            out.append(Session(f"session-{i:03d}", p, take, order, seed, distance, sustain))
     return out
 
 
@@ -204,7 +221,7 @@ def _run_session(session: Session) -> dict:
 
     loop, store = _WORKER["loop"], _WORKER["store"]
     person = make_pool("adapt")[session.participant]
-    rec, _ = session_recording(person, session.gestures, session.take)
+    rec, _ = session_recording(person, session.gestures, session.take, sustain_s=session.sustain_s)
     t0 = time.perf_counter()
     world, stack = loop.world, loop.stack
     world.reset([PersonSpec(recording=rec, distance=session.distance_m, bearing=0.0, facing=0.0)], seed=session.seed)
@@ -262,7 +279,8 @@ def ground_truth_of(config: "AdaptationProtocolConfig", sessions: Sequence[Sessi
     from sim.motion.participants import make_pool
 
     pool = make_pool("adapt")
-    return GroundTruth({s.session_id: session_recording(pool[s.participant], s.gestures, s.take)[1] for s in sessions})
+    return GroundTruth({s.session_id: session_recording(pool[s.participant], s.gestures, s.take,
+                                                        sustain_s=s.sustain_s)[1] for s in sessions})
 
 
 def build_test_set(config: AdaptationProtocolConfig, progress: bool = True) -> WindowDataset:
@@ -281,6 +299,12 @@ def build_test_set(config: AdaptationProtocolConfig, progress: bool = True) -> W
         role = f"takes {config.deploy_takes}.. of the deployed participants"
     return build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers, progress=progress,
                  meta={"pool": "adapt", "role": "P4 held-out test: " + role})
+
+
+def pseudo_clip_counts(pseudo: WindowDataset) -> dict[str, int]:
+    """Verified pseudo-labelled clips per class."""
+    return {c: len(set(pseudo.clip[pseudo.label == k].tolist())) for k, c in enumerate(pseudo.classes)
+            if np.any(pseudo.label == k)}
 
 
 def _pct(x) -> str:
@@ -321,7 +345,13 @@ def format_table4(results: dict) -> str:
 def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, dict]:
     """The whole protocol; returns (run folder, results)."""
     t_start = time.perf_counter()
-    load_recognizer(config.base)  # fail fast on a bad checkpoint, before any session runs
+    load_recognizer(config.base)  # fail fast on a bad checkpoint or rehearsal file, before any session runs
+    base_model, base_meta = load_model(config.base)
+    base_classes = tuple(base_meta["classes"])
+    try:  # rehearsal is the original human-labelled data: the base model's classes only (a 10-class lab file is fine)
+        rehearsal = select_classes(WindowDataset.load(config.rehearsal), base_classes)
+    except (WindowDatasetError, TrainConfigError) as e:
+        raise ProtocolError(f"--rehearsal {config.rehearsal}: {e}") from None
     folder = RunFolder(config.out, "adaptation").path
     atomic_write_bytes(folder / "config.json", json.dumps({**asdict(config), "machine": machine_description(),
                                                            "command": " ".join(sys.argv)}, indent=1).encode())
@@ -345,9 +375,9 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
     test = build_test_set(config, progress=progress)
     test.save(folder / "test.npz")
     test_role = test.meta["role"].split(": ", 1)[-1]
-    rehearsal = WindowDataset.load(config.rehearsal)
     adapt_cfg = AdaptConfig(lr=config.lr, epochs=config.epochs, freeze_backbone_epochs=config.freeze_epochs,
-                            batch_size=config.batch_size, seed=42 + config.seed)
+                            batch_size=config.batch_size, seed=42 + config.seed,
+                            rehearsal_clips_per_class=config.rehearsal_clips)
     command = "python -m scenarios.adaptation " + " ".join(sys.argv[1:])
     t0 = time.perf_counter()
     try:
@@ -358,8 +388,6 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
         gate_info, gate_table, checkpoint = {"passed": False, "ran": False, "reasons": [str(e)]}, f"not run: {e}", None
     t_adapt = time.perf_counter() - t0
 
-    base_model, base_meta = load_model(config.base)
-    base_classes = tuple(base_meta["classes"])
     test_res = {"base": asdict(clip_metrics(window_probabilities(base_model, base_classes, test, ALL_CLASSES), test,
                                             ORIGINAL_CLASSES))}
     if checkpoint is not None:
@@ -375,6 +403,7 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
                    "segments": n_segments, "clips_proposed": lab.clips, "clips_kept": lab.kept,
                    "labels_rejected": review.rejected, "labels_accepted": review.accepted,
                    "pseudo_clips": export.clips_used, "pseudo_windows": export.windows,
+                   "pseudo_clips_per_class": pseudo_clip_counts(pseudo), "rehearsal_windows": len(rehearsal),
                    "test_windows": len(test)},
         "gate": gate_info,
         "gate_table": gate_table,
@@ -406,10 +435,15 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", default="assets/models/base7.safetensors",
                    help="the deployed 7-class checkpoint (python -m sg.train on the lab pool's 7 classes)")
-    p.add_argument("--rehearsal", required=True,
-                   help="original human-labelled windows for rehearsal (python -m sim.dataset --pool lab --classes original)")
+    p.add_argument("--rehearsal", default="data/lab.npz",
+                   help="original human-labelled windows (python -m sim.dataset --pool lab --out data/lab.npz); only "
+                        "the base model's classes are used")
+    p.add_argument("--rehearsal-clips", type=int, default=30,
+                   help="rehearsal memory: clips per original class drawn from --rehearsal (0: all of them)")
     p.add_argument("--participants", type=int, default=5, help="adapt-pool participants (the pool has 5)")
-    p.add_argument("--deploy-takes", type=int, default=2, help="deployment takes per participant and gesture")
+    p.add_argument("--deploy-takes", type=int, default=4, help="deployment sessions per participant (each: all 10 gestures)")
+    p.add_argument("--sustain-s", type=float, default=1.5,
+                   help="deployment gestures are kept up U(0, this) s longer than lab takes: the robot does not react")
     p.add_argument("--test-takes", type=int, default=2, help="held-out test takes per participant and gesture")
     p.add_argument("--test-participants", type=int, default=0,
                    help="0: test on later takes of the deployed participants (PROTOCOLS.md P4); K > 0: keep the last K "
@@ -449,8 +483,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             base=args.base, rehearsal=args.rehearsal, participants=args.participants, deploy_takes=args.deploy_takes,
             test_takes=args.test_takes, test_participants=args.test_participants, sensing=args.sensing, seed=args.seed, workers=args.workers,
             wrong_label_rate=args.wrong_label_rate, jitter_s=args.jitter, reviewer_accuracy=args.reviewer_accuracy,
-            min_clip_s=args.min_clip_s, context_s=args.context_s, merge_gap_s=args.merge_gap_s, epochs=args.epochs, lr=args.lr, freeze_epochs=args.freeze_epochs,
-            batch_size=args.batch_size, out=args.out, install=args.install)
+            min_clip_s=args.min_clip_s, context_s=args.context_s, merge_gap_s=args.merge_gap_s, sustain_s=args.sustain_s,
+            rehearsal_clips=args.rehearsal_clips or None, epochs=args.epochs, lr=args.lr,
+            freeze_epochs=args.freeze_epochs, batch_size=args.batch_size, out=args.out, install=args.install)
         folder, results = run(config, progress=not args.no_progress)
     except (ProtocolError, CheckpointMissing, AdaptationError, SegmentStoreError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

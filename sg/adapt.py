@@ -44,6 +44,7 @@ class AdaptConfig:
     seed: int = 42
     max_original_drop: float = 0.01     # the gate: original-class clip accuracy may drop by at most 1 point
     min_new_gain: float = 0.0           # ... and new-class clip accuracy must rise by more than this
+    rehearsal_clips_per_class: int | None = None  # rehearsal memory: None = every original window (the paper)
     eval_batch: int = 256
 
     def __post_init__(self) -> None:
@@ -56,6 +57,8 @@ class AdaptConfig:
             raise ValueError(f"AdaptConfig: batch sizes must be >= 1, got {self.batch_size}, {self.eval_batch}")
         if self.max_original_drop < 0:
             raise ValueError(f"AdaptConfig.max_original_drop must be >= 0, got {self.max_original_drop}")
+        if self.rehearsal_clips_per_class is not None and self.rehearsal_clips_per_class < 1:
+            raise ValueError(f"AdaptConfig.rehearsal_clips_per_class must be >= 1, got {self.rehearsal_clips_per_class}")
 
 
 # --- classifier expansion -------------------------------------------------------------------
@@ -272,6 +275,16 @@ def split_by_clip(data: WindowDataset, fraction: float, seed: int) -> tuple[Wind
     return data.subset(~mask), data.subset(mask)
 
 
+def rehearsal_memory(data: WindowDataset, clips_per_class: int, seed: int) -> WindowDataset:
+    """A class-balanced rehearsal memory: the windows of at most ``clips_per_class`` whole clips of each class, seeded."""
+    rng = np.random.default_rng(seed)
+    keep: list[str] = []
+    for k in sorted(set(data.label.tolist())):
+        clips = sorted(set(data.clip[data.label == k].tolist()))
+        keep.extend(rng.permutation(clips)[:clips_per_class].tolist())
+    return data.subset(np.isin(data.clip, sorted(keep)))
+
+
 def _load_windows(path: str | Path, what: str) -> WindowDataset:
     try:
         return WindowDataset.load(path)
@@ -308,18 +321,24 @@ def adapt(
     for name, d in (("rehearsal", rehearsal), ("pseudo", pseudo)):
         if len(d) == 0:
             raise AdaptationError(f"{name}: the dataset is empty")
+        if d.window != int(base_meta.get("window", 16)):
+            raise AdaptationError(f"{name}: field body has {d.window}-frame windows, the base model uses {base_meta.get('window', 16)}")
     added = [c for c in vocab if c not in old]
+    leaked = sorted({vocab[k] for k in set(rehearsal.label.tolist())} - set(old))
+    if leaked:  # human labels of the new classes would make the pseudo-labels pointless and the test optimistic
+        raise AdaptationError(f"rehearsal: field label holds windows of {leaked}, which the base model was not trained on; "
+                              f"rehearsal is the base model's original classes {list(old)} only")
     if not set(added) & {vocab[k] for k in set(pseudo.label.tolist())}:
         raise AdaptationError(f"pseudo: field label holds no window of the added classes {added}; "
                               "there is nothing to learn them from (mine and verify more deployment clips)")
-        if d.window != int(base_meta.get("window", 16)):
-            raise AdaptationError(f"{name}: field body has {d.window}-frame windows, the base model uses {base_meta.get('window', 16)}")
     if validation is None:
         rehearsal, val_old = split_by_clip(rehearsal, val_fraction, config.seed)
         pseudo, val_new = split_by_clip(pseudo, val_fraction, config.seed + 1)
         validation = WindowDataset.concat([val_old, val_new])
     else:
         validation = remap_labels(validation, vocab, "validation")
+    if config.rehearsal_clips_per_class is not None:  # drawn after the gate's hold-out, which stays whole
+        rehearsal = rehearsal_memory(rehearsal, config.rehearsal_clips_per_class, config.seed)
     train_set = WindowDataset.concat([rehearsal, pseudo])
 
     candidate = expand_classifier(base, old, vocab, seed=config.seed)
@@ -389,6 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"epochs with the backbone frozen, heads only (paper: {d.freeze_backbone_epochs})")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"minibatch size (paper: {d.batch_size})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"seed of initialisation, shuffling and the split (paper: {d.seed})")
+    p.add_argument("--rehearsal-clips", type=int, default=None, metavar="N",
+                   help="rehearse on at most N clips per original class (a balanced memory, seeded); default: all")
     p.add_argument("--max-original-drop", type=float, default=100 * d.max_original_drop,
                    help="gate: largest allowed drop of original-class clip accuracy, in points (default 1)")
     p.add_argument("--min-new-gain", type=float, default=100 * d.min_new_gain,
@@ -410,7 +431,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = AdaptConfig(lr=args.lr, epochs=args.epochs, freeze_backbone_epochs=args.freeze_epochs,
                              batch_size=args.batch_size, seed=args.seed, max_original_drop=args.max_original_drop / 100,
-                             min_new_gain=args.min_new_gain / 100)
+                             min_new_gain=args.min_new_gain / 100, rehearsal_clips_per_class=args.rehearsal_clips)
         if not 0 < args.val_fraction < 1:
             raise AdaptationError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
         rehearsal = _load_windows(args.rehearsal, "rehearsal")

@@ -455,18 +455,25 @@ def _fit_total(durations: list[float], rng: np.random.Generator) -> list[float]:
 
 
 def perform(participant: Participant, gesture: str, take: int, *, lead_in_s: float = 1.0, tail_s: float = 1.0,
-            fps: float = 30.0) -> Recording:
-    """One take of ``gesture``: idle lead-in (jittered), onset, stroke, hold, retraction, idle tail."""
+            fps: float = 30.0, sustain_s: float = 0.0) -> Recording:
+    """One take of ``gesture``: idle lead-in (jittered), onset, stroke, hold, retraction, idle tail.
+
+    ``sustain_s`` keeps the gesture going that much longer (stroke and hold stretched, whole
+    repetitions kept), as people do when the robot does not react; 0 is the lab take.
+    """
     if gesture not in _SPECS:
         raise GestureError(f"unknown gesture {gesture!r}; known: {', '.join(GESTURES)}")
-    if lead_in_s < 0 or tail_s < 0:
-        raise GestureError(f"lead_in_s and tail_s must be >= 0, got {lead_in_s!r}, {tail_s!r}")
+    if lead_in_s < 0 or tail_s < 0 or sustain_s < 0:
+        raise GestureError(f"lead_in_s, tail_s and sustain_s must be >= 0, got {lead_in_s!r}, {tail_s!r}, {sustain_s!r}")
     rng = take_rng(participant, GESTURES.index(gesture), take)
     spec = _SPECS[gesture]
     tempo = participant.tempo * float(rng.uniform(0.9, 1.1))
     amplitude = participant.amplitude * float(rng.uniform(0.9, 1.1))
     onset, stroke, hold, retraction, extra = spec.durations(participant, rng, tempo)
     onset, stroke, hold, retraction = _fit_total([onset, stroke, hold, retraction], rng)
+    if sustain_s > 0:   # after the fit: a sustained take may exceed the lab takes' 2-4 s
+        scale = 1.0 + sustain_s / max(stroke + hold, 1e-6)
+        stroke, hold = stroke * scale, hold * scale
     if "cycles" in extra and "hz" in extra:   # keep whole repetitions inside the fitted stroke
         extra["cycles"] = stroke * extra["hz"]
     start = lead_in_s * float(rng.uniform(0.8, 1.25)) if lead_in_s > 0 else 0.0

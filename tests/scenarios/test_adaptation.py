@@ -87,3 +87,22 @@ def test_table4_says_when_fine_tuning_did_not_run():
     text = format_table4(results)
     assert "| Overall 10-class clip accuracy | 35.0 | - | - | 64.6 | 87.9 | +23.3 |" in text
     assert text.endswith("gate: not run: no window of the added classes")
+
+
+def test_deployment_gestures_are_sustained_within_the_configured_range(tmp_path):
+    from sim.motion.participants import make_pool
+
+    (tmp_path / "r.npz").write_bytes(b"")
+    cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=1, deploy_takes=1,
+                                   sustain_s=1.0)
+    (session,) = plan_sessions(cfg)
+    assert len(session.sustain_s) == len(session.gestures) and all(0 <= x <= 1.0 for x in session.sustain_s)
+    person = make_pool("adapt")[0]
+    gestures = session.gestures[:2]
+    lab, lab_truth = session_recording(person, gestures, 0)
+    held, held_truth = session_recording(person, gestures, 0, sustain_s=(0.8, 0.4))
+    assert held.duration == pytest.approx(lab.duration + 1.2, abs=0.1)
+    span = lambda truth, g: sum(b - a for a, b, lab in truth if lab == g)  # noqa: E731
+    for g, extra in zip(gestures, (0.8, 0.4)):
+        if g != "idle":
+            assert span(held_truth, g) == pytest.approx(span(lab_truth, g) + extra, abs=0.05)

@@ -210,3 +210,24 @@ def test_adapt_refuses_early_when_no_added_class_was_verified(tiny):
     only_old = remap_labels(rehearsal, ALL_CLASSES)  # "pseudo" clips, but all of original classes
     with pytest.raises(AdaptationError, match="no window of the added classes"):
         adapt(base, rehearsal, only_old, root / "none.safetensors", validation=val, progress=False)
+
+
+def test_rehearsal_memory_is_balanced_whole_clips_and_seeded():
+    from sg.adapt import rehearsal_memory
+
+    data = random_windows(200, ORIGINAL_CLASSES, seed=3, per_clip=4)
+    memory = rehearsal_memory(data, 3, seed=0)
+    clips_per_class = {k: len(set(memory.clip[memory.label == k].tolist())) for k in set(memory.label.tolist())}
+    assert all(n == 3 for n in clips_per_class.values()) and len(clips_per_class) == len(set(data.label.tolist()))
+    for c in set(memory.clip.tolist()):  # a clip comes with all its windows
+        assert np.sum(memory.clip == c) == np.sum(data.clip == c)
+    assert rehearsal_memory(data, 3, seed=0).sha256() == memory.sha256()
+    assert rehearsal_memory(data, 3, seed=1).sha256() != memory.sha256()
+
+
+def test_adapt_refuses_a_rehearsal_set_with_human_labels_of_the_new_classes(tiny):
+    root, base, rehearsal, pseudo, val = tiny
+    leaky = WindowDataset.concat([remap_labels(rehearsal, ALL_CLASSES), pseudo])
+    with pytest.raises(AdaptationError, match="rehearsal: field label holds windows of"):
+        adapt(base, leaky, pseudo, root / "leak.safetensors", validation=val, progress=False)
+    assert not (root / "leak.safetensors").exists()

@@ -247,3 +247,19 @@ def test_lead_in_and_tail_lengths_follow_the_arguments():
     assert long.meta["segments"]["onset"][0] >= 1.6 and long.duration > short.duration + 3.0
     with pytest.raises(GestureError, match="lead_in_s"):
         perform(LAB[2], "salute", 0, lead_in_s=-1.0)
+
+
+@pytest.mark.parametrize("gesture", ["salute", "wave", "thumbs_up"])
+def test_sustain_keeps_the_gesture_up_longer_and_leaves_the_lab_take_alone(gesture):
+    person = LAB[0]
+    lab, same, held = perform(person, gesture, 1), perform(person, gesture, 1, sustain_s=0.0), perform(person, gesture, 1, sustain_s=1.2)
+    np.testing.assert_array_equal(lab.joints, same.joints)
+
+    def span(rec):
+        seg = rec.meta["segments"]
+        return seg["retraction"][1] - seg["onset"][0]
+
+    assert span(held) == pytest.approx(span(lab) + 1.2, abs=0.02)
+    validate_recording(held)
+    with pytest.raises(GestureError, match="sustain_s"):
+        perform(person, gesture, 1, sustain_s=-0.5)
