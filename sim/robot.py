@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
+from sg.robot import SOCIAL_DISTANCE_M, approach_speed, approach_stop_distance
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 from sim.g1 import ARM_MOTIONS, STAND_CTRL, gait_targets
 
@@ -139,8 +139,7 @@ class SimRobot:
         if remaining <= cfg.arrive_tol:
             self._finish_approach()
             return
-        v_brake = np.sqrt(2 * cfg.max_accel * max(remaining - cfg.arrive_tol / 2, 0.0))
-        v = min(cfg.max_speed, self.speed + cfg.max_accel * dt, v_brake)
+        v = approach_speed(self.speed, remaining, dt, cfg.max_speed, cfg.max_accel, cfg.arrive_tol)
         heading = np.array([np.cos(self.yaw), np.sin(self.yaw)])
         step = min(v * dt, remaining)
         step = self._safe_step(heading, step, people)

@@ -12,10 +12,9 @@ duration. Not modelled: turning (the person is straight ahead) and the gait.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
+from sg.robot import SOCIAL_DISTANCE_M, approach_speed, approach_stop_distance
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 from sim.g1 import ARM_MOTIONS
 from sim.robot import SimRobotConfig
@@ -108,8 +107,7 @@ class KinematicRobot:
         if remaining <= cfg.arrive_tol:
             self._arrive()
             return
-        v_brake = math.sqrt(2 * cfg.max_accel * max(remaining - cfg.arrive_tol / 2, 0.0))
-        v = min(cfg.max_speed, self.speed + cfg.max_accel * dt, v_brake)
+        v = approach_speed(self.speed, remaining, dt, cfg.max_speed, cfg.max_accel, cfg.arrive_tol)
         keep_out = distance - (SOCIAL_DISTANCE_M + cfg.safety_margin)
         step = max(0.0, min(v * dt, remaining, keep_out))
         self.travelled += step
