@@ -69,7 +69,7 @@ class AdaptationProtocolConfig:
     base: str
     rehearsal: str
     participants: int = 5
-    deploy_takes: int = 4
+    deploy_takes: int = 6
     test_takes: int = 2
     test_participants: int = 0   # > 0: the last K participants are test-only (the paper's disjoint test subjects)
     sensing: str = "rendered"
@@ -79,8 +79,10 @@ class AdaptationProtocolConfig:
     jitter_s: float = 0.3
     reviewer_accuracy: float = 1.0
     min_clip_s: float = MIN_CLIP_S
-    context_s: float = 1.5    # video (and skeleton) kept before and after each uncertain span
-    merge_gap_s: float = 0.0  # 0 = the paper's rule: uncertain windows merge only when they overlap
+    context_s: float = 3.0    # video (and skeleton) kept before and after each uncertain span: a gesture lasts 2-4 s
+    # Uncertain windows this close merge into one segment. None: ``context_s``, so two uncertain
+    # moments whose saved clips would overlap are one segment and no moment is stored or labelled twice.
+    merge_gap_s: float | None = None
     sustain_s: float = 1.5    # each deployment gesture is kept up U(0, sustain_s) s longer than a lab take
     rehearsal_clips: int | None = 30  # rehearsal memory, clips per original class (None: all of --rehearsal)
     epochs: int = 50
@@ -96,6 +98,8 @@ class AdaptationProtocolConfig:
                 raise ProtocolError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         if self.sensing not in ("rendered", "ground-truth"):
             raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
+        if self.merge_gap_s is None:
+            object.__setattr__(self, "merge_gap_s", self.context_s)
         if self.sustain_s < 0 or (self.rehearsal_clips is not None and self.rehearsal_clips < 1):
             raise ProtocolError(f"--sustain-s must be >= 0 and --rehearsal-clips >= 1, got {self.sustain_s}, "
                                 f"{self.rehearsal_clips}")
@@ -441,7 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rehearsal-clips", type=int, default=30,
                    help="rehearsal memory: clips per original class drawn from --rehearsal (0: all of them)")
     p.add_argument("--participants", type=int, default=5, help="adapt-pool participants (the pool has 5)")
-    p.add_argument("--deploy-takes", type=int, default=4, help="deployment sessions per participant (each: all 10 gestures)")
+    p.add_argument("--deploy-takes", type=int, default=6, help="deployment sessions per participant (each: all 10 gestures)")
     p.add_argument("--sustain-s", type=float, default=1.5,
                    help="deployment gestures are kept up U(0, this) s longer than lab takes: the robot does not react")
     p.add_argument("--test-takes", type=int, default=2, help="held-out test takes per participant and gesture")
@@ -457,12 +461,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reviewer-accuracy", type=float, default=1.0,
                    help="automatic reviewer: probability of judging a label correctly")
     p.add_argument("--min-clip-s", type=float, default=MIN_CLIP_S, help="drop pseudo-label clips shorter than this (paper: 3 s)")
-    p.add_argument("--context-s", type=float, default=1.5,
-                   help="seconds of video and skeleton the miner keeps before and after each uncertain span, so the "
-                        "labeller sees whole gestures (the miner's pre/post roll)")
-    p.add_argument("--merge-gap-s", type=float, default=0.0,
-                   help="miner: also merge uncertain windows of a track this many seconds apart (0 = the paper's rule: "
-                        "only overlapping windows merge)")
+    p.add_argument("--context-s", type=float, default=3.0,
+                   help="seconds of video and skeleton the miner keeps before and after each uncertain span (its pre/post "
+                        "roll): uncertain spans are often one 0.5 s window, and the labeller must see the whole 2-4 s "
+                        "gesture around it")
+    p.add_argument("--merge-gap-s", type=float, default=None,
+                   help="miner: also merge uncertain windows of a track this many seconds apart (default: --context-s, "
+                        "so no moment is saved in two clips; 0 = only overlapping windows merge)")
     p.add_argument("--epochs", type=int, default=50, help="fine-tuning epochs (paper: 50)")
     p.add_argument("--lr", type=float, default=0.005, help="fine-tuning learning rate (paper: 0.005)")
     p.add_argument("--freeze-epochs", type=int, default=5, help="epochs with the backbone frozen (paper: 5)")
