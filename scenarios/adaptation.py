@@ -340,6 +340,8 @@ def format_table4(results: dict) -> str:
         f"{results['config']['min_clip_s']:g} s rule (paper: {PAPER_COUNTS['clips_proposed']} -> {PAPER_COUNTS['clips_kept']})",
         f"verification: {c['labels_rejected']} labels rejected, {c['pseudo_clips']} clips used "
         f"({c['pseudo_windows']} windows) (paper: {PAPER_COUNTS['labels_rejected']} rejected, {PAPER_COUNTS['pseudo_clips']} used)",
+        *([f"verified clips per class: {', '.join(f'{k} {n}' for k, n in c['pseudo_clips_per_class'].items())}"]
+          if c.get("pseudo_clips_per_class") else []),
         "gate: " + ("passed" if results["gate"]["passed"] else
                     ("not run: " if results["gate"].get("ran") is False else "REFUSED: ") + "; ".join(results["gate"]["reasons"])),
     ]

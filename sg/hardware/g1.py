@@ -49,39 +49,19 @@ from sg.hardware.g1_link import (
     RobotLink,
     UnitreeSdkLink,
 )
+from sg.g1_motions import ARM_MOTIONS, ArmMotion
 from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 
 log = logging.getLogger(__name__)
 
-# Upper-body keyframes for motions the G1 has no built-in action for: (time s, {motor index: q rad}).
-# Right-arm conventions: shoulder_pitch < 0 raises the arm forward, shoulder_roll < 0 abducts it.
-_STAND_UPPER = {15: 0.2, 16: 0.2, 18: 1.28, 22: 0.2, 23: -0.2, 25: 1.28}
-_SALUTE = {22: -1.35, 23: -1.1, 24: 1.2, 25: -0.9}
-_THUMB = {22: -0.35, 23: -0.15, 25: -0.9, 26: -1.4}
-ARM_SDK_MOTIONS: dict[Behavior, tuple[tuple[float, dict[int, float]], ...]] = {
-    Behavior.SALUTE: ((0.0, {}), (1.0, _SALUTE), (2.5, _SALUTE), (3.4, {})),
-    Behavior.ACKNOWLEDGE: ((0.0, {}), (0.8, _THUMB), (1.2, {**_THUMB, 14: 0.15}), (1.6, _THUMB),
-                           (2.0, {**_THUMB, 14: 0.15}), (2.4, _THUMB), (3.2, {})),
-}
+# Behaviours the G1 has no built-in action for: their arm motions (sg.g1_motions) go out over arm_sdk.
+ARM_SDK_MOTIONS: dict[Behavior, ArmMotion] = {b: ARM_MOTIONS[b] for b in (Behavior.SALUTE, Behavior.ACKNOWLEDGE)}
 
 
 def upper_body_targets(behavior: Behavior, t: float) -> np.ndarray:
     """(17,) arm_sdk joint targets (motor order 12..28) of an arm_sdk motion at ``t`` s after its start."""
-    keys = ARM_SDK_MOTIONS[behavior]
-    stand = np.array([_STAND_UPPER.get(i, 0.0) for i in UPPER_BODY])
-    t = min(max(t, 0.0), keys[-1][0])
-    for (t0, k0), (t1, k1) in zip(keys[:-1], keys[1:]):
-        if t0 <= t <= t1:
-            s = 0.5 - 0.5 * math.cos(math.pi * (t - t0) / max(t1 - t0, 1e-9))
-            a = stand.copy()
-            b = stand.copy()
-            for i, q in k0.items():
-                a[i - UPPER_BODY[0]] = q
-            for i, q in k1.items():
-                b[i - UPPER_BODY[0]] = q
-            return (1 - s) * a + s * b
-    return stand
+    return ARM_SDK_MOTIONS[behavior].targets(t)[list(UPPER_BODY)]
 
 
 # --- the robot ----------------------------------------------------------------------------------
@@ -287,7 +267,7 @@ class G1Robot:
             plan.steps = [(now + cfg.handshake_hold_s, "set_task", TASK_SHAKE_WITHDRAW)]
             self._busy_until = now + cfg.handshake_hold_s + cfg.handshake_withdraw_s
         elif behavior in ARM_SDK_MOTIONS:
-            self._busy_until = now + ARM_SDK_MOTIONS[behavior][-1][0] + 2 * cfg.arm_fade_s
+            self._busy_until = now + ARM_SDK_MOTIONS[behavior].duration + 2 * cfg.arm_fade_s
         elif behavior == Behavior.WAIT:
             self._busy_until = now + cfg.wait_s
         else:  # APPROACH: arriving is the whole behaviour
@@ -302,7 +282,7 @@ class G1Robot:
             fade = self.config.arm_fade_s
             t = now - plan.act_started
             motion_t = t - fade
-            duration = ARM_SDK_MOTIONS[behavior][-1][0]
+            duration = ARM_SDK_MOTIONS[behavior].duration
             weight = min(1.0, t / fade, max(0.0, (duration + 2 * fade - t) / fade))
             self.link.arm_sdk(upper_body_targets(behavior, motion_t), max(0.0, weight))
         if now >= self._busy_until and not plan.steps:

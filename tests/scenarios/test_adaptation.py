@@ -106,3 +106,10 @@ def test_deployment_gestures_are_sustained_within_the_configured_range(tmp_path)
     for g, extra in zip(gestures, (0.8, 0.4)):
         if g != "idle":
             assert span(held_truth, g) == pytest.approx(span(lab_truth, g) + extra, abs=0.05)
+
+
+def test_uncertain_moments_whose_clips_would_overlap_merge_by_default(tmp_path):
+    (tmp_path / "r.npz").write_bytes(b"")
+    cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), context_s=2.0)
+    assert cfg.merge_gap_s == 2.0
+    assert AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), merge_gap_s=0.0).merge_gap_s == 0.0
