@@ -383,7 +383,9 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
     test_role = test.meta["role"].split(": ", 1)[-1]
     adapt_cfg = AdaptConfig(lr=config.lr, epochs=config.epochs, freeze_backbone_epochs=config.freeze_epochs,
                             batch_size=config.batch_size, seed=42 + config.seed,
-                            rehearsal_clips_per_class=config.rehearsal_clips)
+                            rehearsal_clips_per_class=config.rehearsal_clips,
+                            # The deployment workers have exited; the load average still counts them for a minute.
+                            threads=os.cpu_count() or 1)
     command = "python -m scenarios.adaptation " + " ".join(sys.argv[1:])
     t0 = time.perf_counter()
     try:

@@ -46,6 +46,7 @@ class AdaptConfig:
     min_new_gain: float = 0.0           # ... and new-class clip accuracy must rise by more than this
     rehearsal_clips_per_class: int | None = None  # rehearsal memory: None = every original window (the paper)
     eval_batch: int = 256
+    threads: int = 0                    # torch threads while fine-tuning; 0 = sg.train's choice by load
 
     def __post_init__(self) -> None:
         if not self.lr > 0:
@@ -57,6 +58,8 @@ class AdaptConfig:
             raise ValueError(f"AdaptConfig: batch sizes must be >= 1, got {self.batch_size}, {self.eval_batch}")
         if self.max_original_drop < 0:
             raise ValueError(f"AdaptConfig.max_original_drop must be >= 0, got {self.max_original_drop}")
+        if self.threads < 0:
+            raise ValueError(f"AdaptConfig.threads must be >= 0, got {self.threads}")
         if self.rehearsal_clips_per_class is not None and self.rehearsal_clips_per_class < 1:
             raise ValueError(f"AdaptConfig.rehearsal_clips_per_class must be >= 1, got {self.rehearsal_clips_per_class}")
 
@@ -234,7 +237,7 @@ def fine_tune(model: DualStreamGCN, classes: Sequence[str], data: WindowDataset,
     tc = TrainConfig(
         mode=str(base_train.get("mode", "occlusion_aug")),  # the paper adapts the occlusion-augmentation model
         epochs=config.epochs, batch_size=config.batch_size, lr=config.lr, warmup_epochs=0, seed=config.seed,
-        freeze_backbone_epochs=config.freeze_backbone_epochs, model=model.config,
+        freeze_backbone_epochs=config.freeze_backbone_epochs, model=model.config, threads=config.threads,
         features=FeatureConfig(**base_meta.get("feature_config", {})),
     )
     if data.classes != tuple(classes):
@@ -418,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sg.train's folder (history, resume point); default: <out without suffix>.work next to --out")
     p.add_argument("--no-resume", action="store_true", help="start fine-tuning afresh even if --work-dir has a resume point")
     p.add_argument("--report", default=None, help="also write the gate's figures as JSON here, passed or not")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: 1 when the load average fills the cores, else all)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     return p
 
@@ -431,7 +434,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = AdaptConfig(lr=args.lr, epochs=args.epochs, freeze_backbone_epochs=args.freeze_epochs,
                              batch_size=args.batch_size, seed=args.seed, max_original_drop=args.max_original_drop / 100,
-                             min_new_gain=args.min_new_gain / 100, rehearsal_clips_per_class=args.rehearsal_clips)
+                             min_new_gain=args.min_new_gain / 100, rehearsal_clips_per_class=args.rehearsal_clips,
+                             threads=args.threads or 0)
         if not 0 < args.val_fraction < 1:
             raise AdaptationError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
         rehearsal = _load_windows(args.rehearsal, "rehearsal")
