@@ -29,7 +29,6 @@ import argparse
 import json
 import math
 import os
-import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -51,7 +50,7 @@ from sg.labeling.review import AutoReviewer
 from sg.segments.dataset import verified_windows
 from sg.segments.miner import SegmentMiner
 from sg.segments.store import SegmentStore, SegmentStoreError, atomic_write_bytes
-from sg.train import TrainConfigError, select_classes
+from sg.train import FINAL_NAME, TrainConfigError, select_classes
 from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
 from sg.windows import WindowDataset, WindowDatasetError
 
@@ -342,14 +341,47 @@ def format_table4(results: dict) -> str:
         f"({c['pseudo_windows']} windows) (paper: {PAPER_COUNTS['labels_rejected']} rejected, {PAPER_COUNTS['pseudo_clips']} used)",
         *([f"verified clips per class: {', '.join(f'{k} {n}' for k, n in c['pseudo_clips_per_class'].items())}"]
           if c.get("pseudo_clips_per_class") else []),
+        *(["fine-tuned column: the candidate the gate REFUSED (tested for the record; not written, not installed)"]
+          if tuned and not results["test"].get("fine_tuned_installable", True) else []),
         "gate: " + ("passed" if results["gate"]["passed"] else
                     ("not run: " if results["gate"].get("ran") is False else "REFUSED: ") + "; ".join(results["gate"]["reasons"])),
     ]
     return "\n".join(lines)
 
 
-def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, dict]:
-    """The whole protocol; returns (run folder, results)."""
+def _epoch_seconds(work_dir: Path) -> float:
+    """Seconds of every fine-tuning epoch recorded in sg.train's history (0 when there is none)."""
+    try:
+        return float(sum(h.get("seconds", 0.0) for h in json.loads((work_dir / "history.json").read_text())))
+    except (OSError, json.JSONDecodeError, TypeError, AttributeError):
+        return 0.0
+
+
+# Settings that may differ between a run and its resumption (where results go, how many processes).
+_RESUMABLE = ("out", "install", "workers")
+
+
+def resume_folder(config: AdaptationProtocolConfig, folder: str | os.PathLike) -> Path:
+    """An interrupted run's folder, checked: its config.json must be this config (but for ``_RESUMABLE``)."""
+    folder = Path(folder)
+    try:
+        saved = json.loads((folder / "config.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ProtocolError(f"--resume {folder}: no readable config.json ({e})") from None
+    ours = json.loads(json.dumps(asdict(config)))
+    differ = [k for k in ours if k not in _RESUMABLE and saved.get(k) != ours[k]]
+    if differ:
+        raise ProtocolError(f"--resume {folder}: config.json differs in field(s) " + ", ".join(
+            f"{k} ({saved.get(k)!r} there, {ours[k]!r} now)" for k in differ))
+    return folder
+
+
+def run(config: AdaptationProtocolConfig, progress: bool = True, resume: str | os.PathLike | None = None) -> tuple[Path, dict]:
+    """The whole protocol; returns (run folder, results).
+
+    ``resume``: an interrupted run's folder. Finished deployment sessions, labels, review
+    decisions, the test set and the fine-tune's last epoch are kept; the rest is done.
+    """
     t_start = time.perf_counter()
     load_recognizer(config.base)  # fail fast on a bad checkpoint or rehearsal file, before any session runs
     base_model, base_meta = load_model(config.base)
@@ -358,12 +390,20 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
         rehearsal = select_classes(WindowDataset.load(config.rehearsal), base_classes)
     except (WindowDatasetError, TrainConfigError) as e:
         raise ProtocolError(f"--rehearsal {config.rehearsal}: {e}") from None
-    folder = RunFolder(config.out, "adaptation").path
-    atomic_write_bytes(folder / "config.json", json.dumps({**asdict(config), "machine": machine_description(),
-                                                           "command": " ".join(sys.argv)}, indent=1).encode())
+    if resume is None:
+        folder = RunFolder(config.out, "adaptation").path
+        atomic_write_bytes(folder / "config.json", json.dumps({**asdict(config), "machine": machine_description(),
+                                                               "command": " ".join(sys.argv)}, indent=1).encode())
+    else:
+        folder = resume_folder(config, resume)
     sessions = plan_sessions(config)
-    rows = run_sessions(config, sessions, folder / "segments", progress=progress)
-    atomic_write_bytes(folder / "sessions.json", json.dumps(rows, indent=1).encode())
+    if (folder / "sessions.json").is_file():  # written only after every session finished
+        rows = json.loads((folder / "sessions.json").read_text())
+    else:
+        if (folder / "segments").exists():  # an interrupted deployment: set aside, never deleted
+            (folder / "segments").rename(folder / f"segments.interrupted-{time.strftime('%Y%m%d-%H%M%S')}")
+        rows = run_sessions(config, sessions, folder / "segments", progress=progress)
+        atomic_write_bytes(folder / "sessions.json", json.dumps(rows, indent=1).encode())
     t_deploy = time.perf_counter() - t_start
 
     gt = ground_truth_of(config, sessions)
@@ -372,14 +412,20 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
     n_segments = len(store.records())
     labeler = OracleLabeler(gt, OracleConfig(wrong_label_rate=config.wrong_label_rate,
                                              boundary_jitter_s=config.jitter_s, seed=config.seed))
-    lab = label_store(store, labeler, min_clip_s=config.min_clip_s, progress=progress)
-    review = AutoReviewer(store, gt, accuracy=config.reviewer_accuracy, seed=config.seed).review()
+    # Both passes only touch what is not yet labelled / decided, so a resumed run adds nothing twice;
+    # the counts come from the store.
+    label_store(store, labeler, min_clip_s=config.min_clip_s, progress=progress)
+    AutoReviewer(store, gt, accuracy=config.reviewer_accuracy, seed=config.seed).review()
+    labels = store.labels()
     pseudo, export = verified_windows(store, ALL_CLASSES, min_clip_s=config.min_clip_s)
     pseudo.save(folder / "pseudo.npz")
     store.close()
 
-    test = build_test_set(config, progress=progress)
-    test.save(folder / "test.npz")
+    if (folder / "test.npz").is_file():
+        test = WindowDataset.load(folder / "test.npz")
+    else:
+        test = build_test_set(config, progress=progress)
+        test.save(folder / "test.npz")
     test_role = test.meta["role"].split(": ", 1)[-1]
     adapt_cfg = AdaptConfig(lr=config.lr, epochs=config.epochs, freeze_backbone_epochs=config.freeze_epochs,
                             batch_size=config.batch_size, seed=42 + config.seed,
@@ -398,18 +444,22 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
 
     test_res = {"base": asdict(clip_metrics(window_probabilities(base_model, base_classes, test, ALL_CLASSES), test,
                                             ORIGINAL_CLASSES))}
-    if checkpoint is not None:
-        tuned, tuned_meta = load_model(checkpoint)
+    # A refused candidate is tested too (and said to be refused): what the gate kept from deployment is worth seeing.
+    refused = folder / "adapted.work" / FINAL_NAME
+    tested = checkpoint if checkpoint is not None else (refused if gate_info.get("ran", True) and refused.is_file() else None)
+    test_res["fine_tuned"] = None
+    if tested is not None:
+        tuned, tuned_meta = load_model(tested)
         test_res["fine_tuned"] = asdict(clip_metrics(window_probabilities(tuned, tuple(tuned_meta["classes"]), test,
                                                                           ALL_CLASSES), test, ORIGINAL_CLASSES))
-    else:  # the gate refused the candidate: there is no fine-tuned checkpoint to test
-        test_res["fine_tuned"] = None
+    test_res["fine_tuned_installable"] = checkpoint is not None
     results = {
         "config": asdict(config),
         "machine": machine_description(),
         "counts": {"sessions": len(rows), "session_seconds": round(sum(r["duration_s"] for r in rows), 1),
-                   "segments": n_segments, "clips_proposed": lab.clips, "clips_kept": lab.kept,
-                   "labels_rejected": review.rejected, "labels_accepted": review.accepted,
+                   "segments": n_segments, "clips_proposed": len(labels), "clips_kept": sum(r.kept for r in labels),
+                   "labels_rejected": sum(r.decision == "reject" for r in labels),
+                   "labels_accepted": sum(r.decision in ("accept", "relabel") for r in labels),
                    "pseudo_clips": export.clips_used, "pseudo_windows": export.windows,
                    "pseudo_clips_per_class": pseudo_clip_counts(pseudo), "rehearsal_windows": len(rehearsal),
                    "test_windows": len(test)},
@@ -418,16 +468,17 @@ def run(config: AdaptationProtocolConfig, progress: bool = True) -> tuple[Path, 
         "test": test_res,
         "test_role": test_role,
         "checkpoint": str(checkpoint) if checkpoint else None,
+        # This invocation's wall time; a resumed run also reports every fine-tuning epoch's seconds so far.
         "wall_time_s": {"deployment": round(t_deploy, 1), "adaptation": round(t_adapt, 1),
-                        "total": round(time.perf_counter() - t_start, 1)},
+                        "total": round(time.perf_counter() - t_start, 1),
+                        "fine_tune_epochs": round(_epoch_seconds(folder / "adapted.work"), 1)},
+        "resumed": resume is not None,
         "command": command,
     }
     if checkpoint is not None and config.install:
         dest = Path(config.install)
         dest.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dest.with_name(f".{dest.name}.tmp")
-        shutil.copyfile(checkpoint, tmp)
-        tmp.replace(dest)
+        atomic_write_bytes(dest, Path(checkpoint).read_bytes())
         results["installed"] = str(dest)
     atomic_write_bytes(folder / "adaptation.json", json.dumps(results, indent=1).encode())
     md = (f"# Offline deployment adaptation (P4, paper Table 4)\n\n{format_table4(results)}\n\n"
@@ -480,6 +531,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--install", default=None, metavar="PATH",
                    help=f"copy the adapted checkpoint here when the gate passes (e.g. {DEFAULT_CHECKPOINT}, "
                         "the greeter's default); its metadata records the commands that produced it")
+    p.add_argument("--resume", default=None, metavar="RUN_FOLDER",
+                   help="continue an interrupted run in its folder (same flags): finished sessions, labels, decisions, "
+                        "the test set and the fine-tune's last epoch are kept")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -495,7 +549,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             min_clip_s=args.min_clip_s, context_s=args.context_s, merge_gap_s=args.merge_gap_s, sustain_s=args.sustain_s,
             rehearsal_clips=args.rehearsal_clips or None, epochs=args.epochs, lr=args.lr,
             freeze_epochs=args.freeze_epochs, batch_size=args.batch_size, out=args.out, install=args.install)
-        folder, results = run(config, progress=not args.no_progress)
+        folder, results = run(config, progress=not args.no_progress, resume=args.resume)
     except (ProtocolError, CheckpointMissing, AdaptationError, SegmentStoreError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

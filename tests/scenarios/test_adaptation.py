@@ -113,3 +113,51 @@ def test_uncertain_moments_whose_clips_would_overlap_merge_by_default(tmp_path):
     cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), context_s=2.0)
     assert cfg.merge_gap_s == 2.0
     assert AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), merge_gap_s=0.0).merge_gap_s == 0.0
+
+
+@pytest.mark.slow
+def test_protocol_runs_end_to_end_and_resumes_without_redoing_finished_work(tmp_path, monkeypatch):
+    """One short deployment session of the shipped 7-class model, labelled, verified, a 1-epoch fine-tune."""
+    import json
+
+    import scenarios.adaptation as protocol
+    from scenarios.greeter import ProtocolError
+    from sim.dataset import DatasetConfig, build, make_tasks
+    from sg.types import ORIGINAL_CLASSES
+
+    rehearsal = build(make_tasks("lab", ORIGINAL_CLASSES, 1, 0, participants=1), ORIGINAL_CLASSES,
+                      DatasetConfig(sensing="ground-truth"), workers=1, progress=False)
+    rehearsal.save(tmp_path / "lab.npz")
+    cfg = AdaptationProtocolConfig(base="assets/models/base7.safetensors", rehearsal=str(tmp_path / "lab.npz"),
+                                   participants=1, deploy_takes=1, test_takes=1, sensing="ground-truth", epochs=1,
+                                   freeze_epochs=1, rehearsal_clips=2, out=str(tmp_path / "runs"))
+    folder, first = protocol.run(cfg, progress=False)
+    c = first["counts"]
+    assert c["sessions"] == 1 and c["segments"] >= 1 and c["clips_kept"] <= c["clips_proposed"]
+    assert c["labels_rejected"] + c["labels_accepted"] == c["clips_kept"]
+    assert first["test"]["base"]["clips"] == 10 and np.isnan(first["test"]["base"]["new_accuracy"])
+    for name in ("config.json", "sessions.json", "ground_truth.json", "pseudo.npz", "test.npz", "adaptation.json",
+                 "adaptation.md"):
+        assert (folder / name).is_file(), name
+    assert json.loads((folder / "adaptation.json").read_text())["counts"] == c
+
+    # Resumed: the finished deployment is not run again and nothing is labelled twice.
+    monkeypatch.setattr(protocol, "run_sessions", lambda *a, **k: pytest.fail("deployment ran again"))
+    _, again = protocol.run(cfg, progress=False, resume=folder)
+    assert again["counts"] == c and again["resumed"] and again["test"]["base"] == first["test"]["base"]
+    with pytest.raises(ProtocolError, match="seed"):
+        protocol.run(AdaptationProtocolConfig(**{**cfg.__dict__, "seed": 1}), progress=False, resume=folder)
+
+
+def test_table4_marks_a_candidate_the_gate_refused():
+    m = lambda a: {"clips": 100, "accuracy": a, "macro_f1": a, "original_accuracy": a, "new_accuracy": a}  # noqa: E731
+    results = {"test": {"base": m(0.7), "fine_tuned": m(0.9), "fine_tuned_installable": False},
+               "counts": {"sessions": 30, "session_seconds": 1744.4, "segments": 127, "clips_proposed": 451,
+                          "clips_kept": 138, "labels_rejected": 6, "pseudo_clips": 132, "pseudo_windows": 1653},
+               "config": {"min_clip_s": 3.0},
+               "gate": {"passed": False, "reasons": ["original-class accuracy dropped 1.1 points"]}}
+    text = format_table4(results)
+    assert "| Overall 10-class clip accuracy | 70.0 | 90.0 | +20.0 |" in text
+    assert "the candidate the gate REFUSED" in text and "gate: REFUSED: original-class accuracy dropped" in text
+    results["test"]["fine_tuned_installable"] = True
+    assert "REFUSED" not in format_table4({**results, "gate": {"passed": True, "reasons": []}})
