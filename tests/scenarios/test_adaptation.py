@@ -135,7 +135,7 @@ def test_protocol_runs_end_to_end_and_resumes_without_redoing_finished_work(tmp_
     c = first["counts"]
     assert c["sessions"] == 1 and c["segments"] >= 1 and c["clips_kept"] <= c["clips_proposed"]
     assert c["labels_rejected"] + c["labels_accepted"] == c["clips_kept"]
-    assert first["test"]["base"]["clips"] == 10 and np.isnan(first["test"]["base"]["new_accuracy"])
+    assert first["test"]["base"]["clips"] == 10 and first["test"]["base"]["new_accuracy"] == 0.0  # it lacks them
     for name in ("config.json", "sessions.json", "ground_truth.json", "pseudo.npz", "test.npz", "adaptation.json",
                  "adaptation.md"):
         assert (folder / name).is_file(), name
