@@ -359,20 +359,35 @@ def _epoch_seconds(work_dir: Path) -> float:
 
 # Settings that may differ between a run and its resumption (where results go, how many processes).
 _RESUMABLE = ("out", "install", "workers")
+# Fine-tuning settings may change too: the mined, labelled deployment is reused and the fine-tune starts over.
+_REFINE = ("rehearsal_clips", "epochs", "lr", "freeze_epochs", "batch_size")
 
 
 def resume_folder(config: AdaptationProtocolConfig, folder: str | os.PathLike) -> Path:
-    """An interrupted run's folder, checked: its config.json must be this config (but for ``_RESUMABLE``)."""
+    """An interrupted or finished run's folder, checked against this config.
+
+    Deployment and labelling settings must match (``_RESUMABLE`` may differ). When a fine-tuning
+    setting (``_REFINE``) differs, the earlier fine-tune and its report are set aside, never
+    deleted, and config.json records the new settings.
+    """
     folder = Path(folder)
     try:
         saved = json.loads((folder / "config.json").read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ProtocolError(f"--resume {folder}: no readable config.json ({e})") from None
     ours = json.loads(json.dumps(asdict(config)))
-    differ = [k for k in ours if k not in _RESUMABLE and saved.get(k) != ours[k]]
+    differ = [k for k in ours if k not in _RESUMABLE + _REFINE and saved.get(k) != ours[k]]
     if differ:
         raise ProtocolError(f"--resume {folder}: config.json differs in field(s) " + ", ".join(
             f"{k} ({saved.get(k)!r} there, {ours[k]!r} now)" for k in differ))
+    if any(saved.get(k) != ours[k] for k in _REFINE):
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        for name in ("adapted.work", "adapted.safetensors", "adaptation.json", "adaptation.md"):
+            if (folder / name).exists():
+                (folder / name).rename(folder / f"{name}.before-{stamp}")
+        earlier = saved.pop("earlier_fine_tunes", []) + [{k: saved.get(k) for k in _REFINE} | {"set_aside": stamp}]
+        atomic_write_bytes(folder / "config.json", json.dumps({**saved, **{k: ours[k] for k in _REFINE},
+                                                               "earlier_fine_tunes": earlier}, indent=1).encode())
     return folder
 
 
@@ -533,7 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "the greeter's default); its metadata records the commands that produced it")
     p.add_argument("--resume", default=None, metavar="RUN_FOLDER",
                    help="continue an interrupted run in its folder (same flags): finished sessions, labels, decisions, "
-                        "the test set and the fine-tune's last epoch are kept")
+                        "the test set and the fine-tune's last epoch are kept; with other fine-tuning flags "
+                        "(--rehearsal-clips, --epochs, --lr, --freeze-epochs, --batch-size) the finished deployment is "
+                        "fine-tuned again and the earlier fine-tune is set aside")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 

@@ -148,6 +148,14 @@ def test_protocol_runs_end_to_end_and_resumes_without_redoing_finished_work(tmp_
     with pytest.raises(ProtocolError, match="seed"):
         protocol.run(AdaptationProtocolConfig(**{**cfg.__dict__, "seed": 1}), progress=False, resume=folder)
 
+    # Other fine-tuning settings: the same deployment is fine-tuned again, the earlier fine-tune kept aside.
+    _, refit = protocol.run(AdaptationProtocolConfig(**{**cfg.__dict__, "rehearsal_clips": 3}), progress=False,
+                            resume=folder)
+    assert refit["counts"]["pseudo_clips"] == c["pseudo_clips"] and refit["config"]["rehearsal_clips"] == 3
+    saved = json.loads((folder / "config.json").read_text())
+    assert saved["rehearsal_clips"] == 3 and saved["earlier_fine_tunes"][0]["rehearsal_clips"] == 2
+    assert len(list(folder.glob("adaptation.json.before-*"))) == 1
+
 
 def test_table4_marks_a_candidate_the_gate_refused():
     m = lambda a: {"clips": 100, "accuracy": a, "macro_f1": a, "original_accuracy": a, "new_accuracy": a}  # noqa: E731
