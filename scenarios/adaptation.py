@@ -394,8 +394,9 @@ def resume_folder(config: AdaptationProtocolConfig, folder: str | os.PathLike) -
 def run(config: AdaptationProtocolConfig, progress: bool = True, resume: str | os.PathLike | None = None) -> tuple[Path, dict]:
     """The whole protocol; returns (run folder, results).
 
-    ``resume``: an interrupted run's folder. Finished deployment sessions, labels, review
-    decisions, the test set and the fine-tune's last epoch are kept; the rest is done.
+    ``resume``: an earlier run's folder. Finished deployment sessions, labels, review decisions,
+    the test set and the fine-tune's last epoch are kept, and the rest is done; with other
+    fine-tuning settings the kept deployment is fine-tuned again (see :func:`resume_folder`).
     """
     t_start = time.perf_counter()
     load_recognizer(config.base)  # fail fast on a bad checkpoint or rehearsal file, before any session runs
