@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Protocol, runtime_checkable
+from typing import Protocol, Sequence, runtime_checkable
 
 from sg.types import Command, RobotState
 
@@ -28,12 +28,33 @@ def approach_speed(speed: float, remaining: float, dt: float, max_speed: float, 
 
 @runtime_checkable
 class Robot(Protocol):
-    """Executes behaviours and reports its state."""
+    """Executes behaviours on its own sensing and reports its state (the G1, real or simulated).
+
+    The robot steers on what it is told it perceives (``observe``) and on its own odometry;
+    nothing else about the people reaches it.
+    """
+
+    def observe(self, now: float, people: Sequence, fresh_prediction: bool) -> None:
+        """The latest perception: people (``track_id``, ``distance``, ``xyxy``, ``last_seen``), and
+        whether the recognizer produced a prediction this frame (the watchdog's heartbeat)."""
+        ...
 
     def execute(self, command: Command) -> None:
         """Start a behaviour; ``HALT`` must stop all base motion at once."""
         ...
 
+    def tick(self, now: float | None = None) -> None:
+        """One control step at ``now`` (watchdog, safety checks, approach, arm phases)."""
+        ...
+
     def state(self) -> RobotState:
         """The robot's current state."""
+        ...
+
+    def reset(self, now: float = 0.0) -> None:
+        """Stop and forget people, plans and odometry (between trials)."""
+        ...
+
+    def close(self) -> None:
+        """Stop the base and release the connection (safe to call twice)."""
         ...

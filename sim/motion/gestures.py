@@ -419,6 +419,10 @@ def _idle(k: _Take) -> None:
         k.add_head(yaw=k.rng.choice([-1.0, 1.0]) * k.rng.uniform(0.1, 0.25), env=glance)
 
 
+# The hand-held prop each gesture is performed with (a phone at the ear or in both hands).
+HAND_PROPS: dict[str, str] = {"phone_call": "phone", "occupied": "phone"}
+
+
 @dataclass(frozen=True)
 class _Spec:
     durations: Callable
@@ -455,11 +459,14 @@ def _fit_total(durations: list[float], rng: np.random.Generator) -> list[float]:
 
 
 def perform(participant: Participant, gesture: str, take: int, *, lead_in_s: float = 1.0, tail_s: float = 1.0,
-            fps: float = 30.0, sustain_s: float = 0.0) -> Recording:
+            fps: float = 30.0, sustain_s: float = 0.0, jitter_lead_in: bool = True) -> Recording:
     """One take of ``gesture``: idle lead-in (jittered), onset, stroke, hold, retraction, idle tail.
 
     ``sustain_s`` keeps the gesture going that much longer (stroke and hold stretched, whole
     repetitions kept), as people do when the robot does not react; 0 is the lab take.
+    ``jitter_lead_in=False`` keeps the lead-in at exactly ``lead_in_s`` (a trial draws its own).
+    The metadata declares the hand-held prop the take is performed with (``"prop"``: ``"phone"``
+    or ``"none"``), so the scene shows what the performer held, never what the label says.
     """
     if gesture not in _SPECS:
         raise GestureError(f"unknown gesture {gesture!r}; known: {', '.join(GESTURES)}")
@@ -476,7 +483,8 @@ def perform(participant: Participant, gesture: str, take: int, *, lead_in_s: flo
         stroke, hold = stroke * scale, hold * scale
     if "cycles" in extra and "hz" in extra:   # keep whole repetitions inside the fitted stroke
         extra["cycles"] = stroke * extra["hz"]
-    start = lead_in_s * float(rng.uniform(0.8, 1.25)) if lead_in_s > 0 else 0.0
+    jitter = float(rng.uniform(0.8, 1.25))   # drawn either way, so the rest of the take stays the same
+    start = (lead_in_s * jitter if jitter_lead_in else lead_in_s) if lead_in_s > 0 else 0.0
     timing = Timing(start, start + onset, start + onset + stroke, start + onset + stroke + hold,
                     start + onset + stroke + hold + retraction)
     duration = timing.end + tail_s * float(rng.uniform(0.9, 1.2))
@@ -498,6 +506,7 @@ def perform(participant: Participant, gesture: str, take: int, *, lead_in_s: flo
     phase_end = min(timing.retraction, t[-1])
     meta = {
         "take": int(take), "gesture": gesture, "side": "left" if side == LEFT else "right", "effort": round(effort, 4),
+        "prop": HAND_PROPS.get(gesture, "none"),
         "segments": {name: [round(a, 4), round(b, 4)] for name, a, b in (
             ("onset", timing.onset, timing.stroke), ("stroke", timing.stroke, timing.hold),
             ("hold", timing.hold, timing.retraction), ("retraction", timing.retraction, timing.end))},
