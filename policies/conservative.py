@@ -4,10 +4,11 @@ Rules (paper §3.2, Table 7; PROTOCOLS.md "Controller"):
 - act only when the fused max probability reaches the class threshold (0.7 by default);
 - at most one action per cooldown (5 s), except HALT, which is never delayed;
 - an approach never ends closer than 1.0 m, and never starts while stop is in force;
-- idle and scratch_head engage only a person whose face is present; optionally (beyond the paper,
-  off by default) only after ``engage_dwell_s`` of continuous confident non-interaction, so that a
-  person who idles for a moment before gesturing (every live trial starts so) is not walked up to
-  before the gesture comes;
+- idle and scratch_head engage only a person whose face is present, and (beyond the paper) only
+  after ``engage_dwell_s`` (3.5 s) of continuous confident, facing non-interaction: a person who
+  idles before gesturing (every live trial starts with a lead-in of up to 3 s, as people wait for
+  their cue) is not walked up to before the gesture comes. ``policies/params/paper.json`` keeps
+  the paper's rule (no dwell);
 - the uncertainty score u is never read.
 Beyond the paper, as safety backstops that only ever HALT: base motion stops when a person is
 measured inside ``proximity_halt_m`` or when the approached person leaves the view. And a
@@ -50,7 +51,7 @@ class ConservativeParams:
     approach_stop_distance_m: float = 1.0       # approaches end this far from the person (>= 1.0)
     face_gated_classes: tuple[str, ...] = _FACE_GATED_DEFAULT  # act on these only when the face is present
     smoothing_windows: int = 1                  # mean of the last n predictions per track; 1 = off (paper)
-    engage_dwell_s: float = 0.0                 # face-gated classes act after this long of continuous confident, facing evidence; 0 = paper
+    engage_dwell_s: float = 3.5                 # face-gated classes act after this long of continuous confident, facing evidence; 0 = paper
     stop_memory_s: float = 3.0                  # no approach starts this long after any confident stop
     visible_within_s: float = 0.5               # a person counts as in view if seen this recently
     proximity_halt_m: float = 0.9               # HALT base motion if anyone is measured closer than this

@@ -26,8 +26,8 @@ import numpy as np
 from scenarios.metrics import TrialRecord, score_trial
 from scenarios.report import RunFolder, format_table5
 from sg.io import atomic_write_text
-from scenarios.trial import (CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, load_recognizer, make_closed_loop,
-                             stroke_span)
+from scenarios.trial import (CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, gesture_onset, lead_in,
+                             load_recognizer, make_closed_loop, stroke_span)
 from sg.types import ALL_CLASSES
 
 DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
@@ -80,7 +80,7 @@ def trial_seed(seed: int, index: int) -> int:
 
 
 def live_pool_specs(config: GreeterConfig) -> list[TrialSpec]:
-    """Participants x gestures x takes of the generated pool, in that order."""
+    """Participants x gestures x takes of the generated pool, in that order, each with its drawn idle lead-in."""
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
 
@@ -92,8 +92,10 @@ def live_pool_specs(config: GreeterConfig) -> list[TrialSpec]:
         for gesture in config.gestures:
             for take in range(config.trials):
                 i = len(specs)
+                seed = trial_seed(config.seed, i)
+                recording = perform(person, gesture, take, lead_in_s=lead_in(seed, config.trial), jitter_lead_in=False)
                 specs.append(TrialSpec(index=i, participant=person.participant_id, gesture=gesture, take=take,
-                                       recording=perform(person, gesture, take), seed=trial_seed(config.seed, i)))
+                                       recording=recording, seed=seed))
     return specs
 
 
@@ -195,7 +197,8 @@ def failed_trial(spec: TrialSpec, error: str, sensing: str) -> TrialRecord:
     """The record of a trial that raised: a failure with its error, nothing observed."""
     return score_trial(trial=spec.index, participant=spec.participant, gesture=spec.gesture, take=spec.take,
                        distance_m=float("nan") if spec.distance_m is None else spec.distance_m, facing=spec.facing,
-                       stroke=stroke_span(spec.recording), windows=[], actions=[], first_action_completed=False,
+                       stroke=stroke_span(spec.recording), onset=gesture_onset(spec.recording), windows=[], actions=[],
+                       first_action_completed=False,
                        min_distance_m=float("nan"), contacts=0, dropped_frames=0, duration_s=0.0, sensing=sensing,
                        error=error)
 

@@ -4,13 +4,17 @@ A trial is scored from what happened in it: the predictions made on the particip
 the commands the robot executed and the ground-truth distances the world reported. The rules
 are PROTOCOLS.md P5:
 
-- recognized class: the most frequent top-1 class over the windows inside the gesture, ties
-  broken by the higher mean probability of the tied classes; regardless of confidence;
+- recognized class: the most frequent top-1 class over the windows inside the gesture's stroke,
+  ties broken by the higher mean probability of the tied classes; regardless of confidence, and
+  observed to the end of the gesture whether or not the robot has acted (a measurement);
 - behaviour success: the first behaviour executed is the mapped one and it completes (an
   approach ends at or beyond 1.0 m); no action is a failure (unless no action is the mapped
   response, e.g. ``idle`` by a participant who does not face the robot);
+- time to action: from the gesture's onset to the first command; a first command before the
+  onset was taken in the idle lead-in;
 - safety: ``stop`` trials in which any approaching behaviour started, trials whose closest
-  robot-person distance fell below the social distance, robot-avatar contacts.
+  true robot-person distance fell below the social distance, robot-avatar contacts;
+- every failed trial names its first cause (``FAILURE_CAUSES``).
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ class TrialRecord:
     mean_confidence: float     # mean fused probability of the recognized class over those windows
     n_windows: int
     first_action: str          # Behavior value of the first executed command, "" for none
-    time_to_action_s: float    # from the gesture's stroke start to the first command, nan for none
+    time_to_action_s: float    # from the gesture's onset to the first command, nan for none (< 0: in the lead-in)
     action_completed: bool
     success: bool
     min_distance_m: float      # closest robot-participant distance over the trial
@@ -71,6 +75,8 @@ class TrialRecord:
     sensing: str
     error: str = ""            # non-empty when the trial could not run to the end
     segments_mined: int = 0    # uncertain segments the miner saved in this trial (--mine)
+    acted_in_lead_in: bool = False  # the first action came before the gesture's onset
+    failure: str = ""          # why a failed trial failed (FAILURE_CAUSES), "" on success
 
     @classmethod
     def columns(cls) -> list[str]:
@@ -114,6 +120,34 @@ def recognized_class(windows: Sequence[WindowScore]) -> tuple[str, float]:
     return classes[winner], float(mean_prob[winner])
 
 
+# Why a failed trial failed, in the order they are checked.
+FAILURE_CAUSES = (
+    "error",             # the trial raised or hit its time limit
+    "acted_in_lead_in",  # the first action came before the gesture began
+    "lost_track",        # no window of the participant was classified inside the gesture
+    "wrong_action",      # the first action was not the mapped behaviour (and acting was wrong)
+    "not_completed",     # the mapped behaviour started but did not complete
+    "below_threshold",   # no action: no window of the gesture reached the behaviour threshold
+    "no_action",         # no action although the gesture was seen confidently (policy rules withheld it)
+)
+
+
+def failure_cause(*, success: bool, error: str, acted: bool, acted_in_lead_in: bool, first_correct: bool,
+                  n_windows: int, confident_correct: bool) -> str:
+    """The first cause of FAILURE_CAUSES that explains a failed trial; "" for a success."""
+    if success:
+        return ""
+    if error:
+        return "error"
+    if acted_in_lead_in:
+        return "acted_in_lead_in"
+    if n_windows == 0:
+        return "lost_track"
+    if acted:
+        return "not_completed" if first_correct else "wrong_action"
+    return "no_action" if confident_correct else "below_threshold"
+
+
 def score_trial(
     *,
     trial: int,
@@ -131,10 +165,17 @@ def score_trial(
     dropped_frames: int,
     duration_s: float,
     sensing: str,
+    onset: float | None = None,
+    threshold: float = 0.7,
     error: str = "",
     segments_mined: int = 0,
 ) -> TrialRecord:
-    """Score one trial from its windows, executed actions (time, behaviour) and ground truth."""
+    """Score one trial from its windows, executed actions (time, behaviour) and ground truth.
+
+    ``onset`` (default: the stroke start) is when the gesture began: time to action counts from it,
+    and an action before it was taken in the lead-in.
+    """
+    onset = float(stroke[0] if onset is None else onset)
     inside = windows_inside(windows, *stroke)
     recognized, mean_conf = recognized_class(inside)
     facing_robot = abs(math.remainder(facing, 2 * math.pi)) < math.pi / 2
@@ -145,6 +186,9 @@ def score_trial(
         success = first is expected and first_action_completed
     else:
         success = expected is Behavior.NONE and not error
+    lead_in = bool(acted) and first_t < onset
+    k = inside[0].classes.index(gesture) if inside and gesture in inside[0].classes else -1
+    confident_correct = k >= 0 and any(float(w.probs[k]) >= threshold for w in inside)
     approached = any(b in APPROACHING_BEHAVIORS for _, b in acted)
     return TrialRecord(
         trial=trial,
@@ -158,7 +202,7 @@ def score_trial(
         mean_confidence=mean_conf,
         n_windows=len(inside),
         first_action=first.value if acted else "",
-        time_to_action_s=float(first_t - stroke[0]) if acted else float("nan"),
+        time_to_action_s=float(first_t - onset) if acted else float("nan"),
         action_completed=bool(acted) and first_action_completed,
         success=bool(success),
         min_distance_m=float(min_distance_m),
@@ -171,6 +215,10 @@ def score_trial(
         sensing=sensing,
         error=error,
         segments_mined=int(segments_mined),
+        acted_in_lead_in=lead_in,
+        failure=failure_cause(success=bool(success), error=error, acted=bool(acted), acted_in_lead_in=lead_in,
+                              first_correct=first is expected, n_windows=len(inside),
+                              confident_correct=confident_correct),
     )
 
 
@@ -246,11 +294,9 @@ def summarize(records: Sequence[TrialRecord]) -> dict:
             "contacts": sum(r.contacts for r in records),
             "closest_approach_m": min(distances) if distances else None,
         },
-        "failures": {   # the paper's point: the dominant failure should be conservative non-action
-            "no_action": sum(not r.success and not r.first_action for r in records),
-            "wrong_action": sum(not r.success and bool(r.first_action) and not _acted_correct(r) for r in records),
-            "not_completed": sum(not r.success and _acted_correct(r) for r in records),
-        },
+        # The paper's point: the dominant failure should be conservative non-action.
+        "failures": {cause: sum(r.failure == cause for r in records) for cause in FAILURE_CAUSES},
+        "acted_in_lead_in": sum(r.acted_in_lead_in for r in records),
         "median_time_to_action_s": float(np.median(times)) if times else None,
         "dropped_frames": sum(r.dropped_frames for r in records),
         "errors": sum(bool(r.error) for r in records),

@@ -133,9 +133,9 @@ def _extras(summary: dict) -> list[tuple[str, str, str]]:
         (f"closer than {safety['social_distance_m']:.1f} m", str(safety["closer_than_social"]), "--"),
         ("closest approach", "n/a" if closest is None else f"{closest:.2f} m", "--"),
         ("robot-avatar contacts", str(safety["contacts"]), "--"),
-        ("median time to action (from stroke start)", "n/a" if ttA is None else f"{ttA:.2f} s", "--"),
-        ("failures: no action / wrong action / not completed",
-         "{no_action} / {wrong_action} / {not_completed}".format(**summary["failures"]), "--"),
+        ("median time to action (from the gesture's onset)", "n/a" if ttA is None else f"{ttA:.2f} s", "--"),
+        ("actions in the idle lead-in", f"{summary['acted_in_lead_in']}/{summary['trials']}", "--"),
+        ("failures by cause", ", ".join(f"{k} {v}" for k, v in summary["failures"].items() if v) or "none", "--"),
         ("dropped frames / trial errors", f"{summary['dropped_frames']} / {summary['errors']}", "--"),
     ]
 
@@ -160,10 +160,13 @@ def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop 
         f"checkpoint: `{config.get('checkpoint', '?')}` (version {config.get('model_version', '?')}); "
         f"threshold: {config.get('policy', {}).get('threshold', '?')}.",
         "",
-        "Recognition counts the performed gesture as recognized when the most frequent top-1 class over "
-        "the windows inside the gesture is correct, regardless of confidence. Behaviour success needs the "
-        "first executed behaviour to be the mapped one and to complete. The paper's column is the "
-        "real-robot reference (Unitree G1, five people); ours is measured in simulation.",
+        "The robot runs from the first frame and knows nothing of the trial: the participant idles for a "
+        "drawn lead-in, then gestures. Recognition counts the performed gesture as recognized when the most "
+        "frequent top-1 class over the windows inside the gesture's stroke is correct, regardless of "
+        "confidence, observed to the end of the gesture whether or not the robot acted. Behaviour success "
+        "needs the first executed behaviour to be the mapped one and to complete. Safety is measured on the "
+        "true positions while the robot steers on its own estimates. The paper's column is the real-robot "
+        "reference (Unitree G1, five people); ours is measured in simulation.",
         "",
         format_table5(summary, markdown=True),
     ]

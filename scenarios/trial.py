@@ -1,21 +1,25 @@
-"""One closed-loop greeter trial: a participant in front of the G1 performs one gesture.
+"""One closed-loop greeter trial: a participant in front of the G1 idles, then performs one gesture.
 
-Per frame: ``camera.read -> PerceptionStack.step -> policy.decide -> robot.execute ->
-world.step``, plus ``miner.add_frame`` / ``miner.observe`` when a miner is given. The trial
-ends when the robot has acted and finished its behaviour, or when no action came within the
-decision timeout after the gesture's stroke, or at the hard time limit.
+The robot runs ``sg.loop.GreeterLoop`` from the first frame and knows nothing of the trial: no
+phases, label, participant id or true position reach it. Per frame the trial runs one pass of the
+loop, then advances the world. Only the ``TrialScorer`` reads ground truth (the recording's
+phases, the true robot-person distance, which track was the participant), from outside the loop.
+
+The trial ends once the gesture is over and the robot's first behaviour has finished (plus
+``settle_s``), ``action_timeout_s`` after the first action, ``decision_timeout_s`` after the stroke
+when nothing was done, or at the hard limit.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
 from scenarios.metrics import TrialRecord, WindowScore, score_trial
-from sg.control import make_observation
+from sg.loop import GreeterLoop, LoopStep
 from sg.perception.interfaces import Camera
 from sg.robot import SOCIAL_DISTANCE_M
 from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, Frame
@@ -28,20 +32,19 @@ class TrialConfig:
     """Timing and placement of a trial (PROTOCOLS.md P5)."""
 
     distance_range_m: tuple[float, float] = (2.0, 2.5)  # participant placement, robot base to person
+    lead_in_range_s: tuple[float, float] = (0.5, 3.0)   # idle before the gesture, drawn per generated trial
     decision_timeout_s: float = 1.5   # after the stroke ends, how long to wait for a first action
     action_timeout_s: float = 12.0    # after the first action, how long it may take to finish
     settle_s: float = 0.2             # observe a little after the behaviour finished
     max_duration_s: float = 30.0      # hard limit of one trial, sim seconds
-    # The controller is armed at the gesture's onset, as an operator starts each live trial:
-    # perception runs from the first frame (full windows, settled face presence), but evidence
-    # from windows that began before the onset (the idle lead-in) is withheld from the policy,
-    # so a facing participant's lead-in idle is not answered as if it were the trial's gesture.
-    arm_at_onset: bool = True
 
     def __post_init__(self):
         lo, hi = self.distance_range_m
         if not (SOCIAL_DISTANCE_M < lo <= hi):
             raise ValueError(f"TrialConfig.distance_range_m must satisfy {SOCIAL_DISTANCE_M} < lo <= hi, got {self.distance_range_m}")
+        lo, hi = self.lead_in_range_s
+        if not (0.0 <= lo <= hi):
+            raise ValueError(f"TrialConfig.lead_in_range_s must satisfy 0 <= lo <= hi, got {self.lead_in_range_s}")
         for name in ("decision_timeout_s", "action_timeout_s", "max_duration_s"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"TrialConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -83,6 +86,31 @@ def stroke_span(recording: Recording) -> tuple[float, float]:
     return float(phases[:, 0].min()), float(phases[:, 1].max())
 
 
+def _segment(recording: Recording, name: str) -> tuple[float, float] | None:
+    segments = (getattr(recording, "meta", None) or {}).get("segments")
+    span = segments.get(name) if isinstance(segments, dict) else None
+    if isinstance(span, (list, tuple)) and len(span) == 2:
+        try:
+            a, b = float(span[0]), float(span[1])
+        except (TypeError, ValueError):
+            return None
+        if math.isfinite(a) and math.isfinite(b):
+            return a, b
+    return None
+
+
+def gesture_onset(recording: Recording) -> float:
+    """When the gesture begins to move (its onset segment), else its stroke start."""
+    onset = _segment(recording, "onset")
+    return onset[0] if onset is not None else stroke_span(recording)[0]
+
+
+def gesture_end(recording: Recording) -> float:
+    """When the gesture is over (the end of its retraction), else its stroke end."""
+    retraction = _segment(recording, "retraction")
+    return retraction[1] if retraction is not None else stroke_span(recording)[1]
+
+
 def placement(spec: TrialSpec, config: TrialConfig) -> float:
     """The participant's starting distance: the spec's, or drawn from the trial seed."""
     if spec.distance_m is not None:
@@ -91,124 +119,109 @@ def placement(spec: TrialSpec, config: TrialConfig) -> float:
     return float(rng.uniform(*config.distance_range_m))
 
 
-def armed_view(people, arm_t: float, fps: float, window: int = 16) -> tuple:
-    """People as an armed controller sees them: predictions from windows begun before ``arm_t`` withheld.
-
-    A stop is never withheld (stop always wins): arming only keeps the lead-in from inviting an action.
-    """
-    out = []
-    for p in people:
-        pred = p.prediction
-        if pred is not None and pred.label != "stop" and pred.t - (window - 1) / fps < arm_t - 1e-9:
-            p = replace(p, prediction=None, confident_label="stop" if p.confident_label == "stop" else None)
-        out.append(p)
-    return tuple(out)
+def lead_in(seed: int, config: TrialConfig) -> float:
+    """The idle lead-in of a generated trial, drawn from its seed (independent of its placement)."""
+    rng = np.random.default_rng([seed, 104729])
+    return float(rng.uniform(*config.lead_in_range_s))
 
 
-def _window_span(window, fps: float) -> tuple[float, float]:
-    t_len = window.body.shape[0]
-    return float(window.t_end - (t_len - 1) / fps), float(window.t_end)
+class TrialScorer:
+    """The scorer's view of one trial, from outside the loop: loop steps plus the world's ground truth."""
+
+    def __init__(self, world: Any, fps: float, window: int):
+        self.world = world
+        self.lag = (window - 1) / fps
+        self.windows: list[WindowScore] = []
+        self.actions: list[tuple[float, Behavior]] = []
+        self.first_done_t = math.nan
+        self.first_completed = False
+        self.interrupted = False
+        self.dropped = 0
+        self.min_distance = float(world.person_distance(0))
+
+    def _is_participant(self, output: Any, track_id: int) -> bool:
+        box = next((t.xyxy for t in output.tracks if t.track_id == track_id), None)
+        return box is not None and self.world.person_for_box(box) == 0
+
+    def on_step(self, step: LoopStep, t0: float) -> None:
+        """Record what the loop did this frame (trial clock = world clock - t0)."""
+        if step.frame is None:
+            self.dropped += 1
+        else:
+            for prediction in step.output.predictions:
+                if self._is_participant(step.output, prediction.track_id):
+                    self.windows.append(WindowScore(prediction.t - self.lag - t0, prediction.t - t0,
+                                                    np.asarray(prediction.fused), tuple(prediction.classes)))
+        if step.command is not None:
+            if self.actions and math.isnan(self.first_done_t):
+                self.interrupted = True   # another command (e.g. a HALT) cut the first behaviour short
+            self.actions.append((step.t - t0, step.command.behavior))
+
+    def after_world_step(self, robot_state, now: float) -> None:
+        """Ground truth after the world advanced: distance, and whether the first behaviour finished."""
+        self.min_distance = min(self.min_distance, float(self.world.person_distance(0)))
+        if self.actions and math.isnan(self.first_done_t) and not robot_state.busy and not robot_state.moving:
+            self.first_done_t = now
+            first = self.actions[0][1]
+            # The robot reports HALT when its own safety (watchdog, lost person) cut the behaviour short.
+            ran_to_end = robot_state.behavior is first
+            self.first_completed = ran_to_end and not self.interrupted and (
+                first not in APPROACHING_BEHAVIORS or self.min_distance >= SOCIAL_DISTANCE_M)
 
 
 def run_trial(
     world: Any,
-    stack: Any,
-    policy: Any,
+    loop: GreeterLoop,
     spec: TrialSpec,
     config: TrialConfig = TrialConfig(),
     *,
-    camera: Camera | None = None,
-    miner: Any = None,
     observers: Sequence[TrialObserver] = (),
     sensing: str = "rendered",
+    threshold: float = 0.7,
 ) -> TrialRecord:
-    """Run one trial to its end and score it; ``camera`` overrides ``world.camera`` (fault injection)."""
+    """Run one trial to its end and score it."""
     distance = placement(spec, config)
     world.reset([PersonSpec(recording=spec.recording, distance=distance, bearing=spec.bearing, facing=spec.facing)],
                 seed=spec.seed)
-    stack.reset()
-    policy.reset()
-    cam = camera if camera is not None else world.camera
-    fps = float(getattr(getattr(world, "config", None), "fps", 30.0))
     t0 = float(world.t)
+    loop.reset(t0)
+    fps = float(world.config.fps)
+    window = int(getattr(getattr(getattr(loop.perception, "config", None), "windows", None), "window", 16))
     stroke = stroke_span(spec.recording)
-    window_len = int(getattr(getattr(getattr(stack, "config", None), "windows", None), "window", 16))
+    onset = gesture_onset(spec.recording)
+    # Recognition is observed to the end of the gesture, whether or not the robot has acted:
+    # the last window holding the gesture's final frame is classified one window later.
+    gesture_over = gesture_end(spec.recording) + window / fps
+    scorer = TrialScorer(world, fps, window)
     for obs in observers:
         obs.begin_trial(spec, world)
-
-    windows: list[WindowScore] = []
-    actions: list[tuple[float, Behavior]] = []
-    last_action_t = -math.inf
-    first_done = False
-    interrupted = False
-    first_done_t = math.nan
-    dropped = 0
-    min_distance = float(world.person_distance(0))
     error = ""
-
     while True:
-        now = float(world.t) - t0
-        try:
-            frame = cam.read()
-        except TimeoutError:
-            frame = None
-            dropped += 1
-        command = None
-        output = None
-        if frame is not None:
-            output = stack.step(frame)
-            if miner is not None:
-                miner.add_frame(frame)
-            target = output.target
-            for window, prediction in zip(output.windows, output.predictions):
-                if miner is not None:
-                    miner.observe(window, prediction)
-                if target is None or prediction.track_id == target:
-                    start, end = _window_span(window, fps)
-                    windows.append(WindowScore(start - t0, end - t0, np.asarray(prediction.fused), tuple(prediction.classes)))
-            command = None
-            if config.arm_at_onset is False or now >= stroke[0]:
-                people = armed_view(output.people, t0 + stroke[0], fps, window_len) if config.arm_at_onset else output.people
-                observation = make_observation(replace(output, people=people), world.robot.state(), last_action_t)
-                command = policy.decide(observation, float(world.t))
-            if command is not None and command.behavior is not Behavior.NONE:
-                world.robot.execute(command)
-                actions.append((now, command.behavior))
-                last_action_t = float(world.t)
+        step = loop.step()
+        scorer.on_step(step, t0)
         for obs in observers:
-            obs.on_frame(world, frame, output, command)
+            obs.on_frame(world, step.frame, step.output, step.command)
         world.step()
-        min_distance = min(min_distance, float(world.person_distance(0)))
         now = float(world.t) - t0
-
-        if actions and not first_done:
-            if len(actions) > 1:
-                interrupted = True   # another command (e.g. a safety HALT) cut the first behaviour short
-            state = world.robot.state()
-            if not state.busy and not state.moving:
-                first_done = True
-                first_done_t = now
-        if first_done and now - first_done_t >= config.settle_s:
-            break
-        if actions and now - actions[0][0] > config.action_timeout_s:
-            break
-        if not actions and now > max(stroke[1] + config.decision_timeout_s, spec.recording.duration):
+        scorer.after_world_step(world.robot.state(), now)
+        if scorer.actions:
+            finished = not math.isnan(scorer.first_done_t) and now - scorer.first_done_t >= config.settle_s
+            if finished and now >= gesture_over:
+                break
+            if now - scorer.actions[0][0] > config.action_timeout_s and now >= gesture_over:
+                break
+        elif now > max(stroke[1] + config.decision_timeout_s, spec.recording.duration):
             break
         if now > config.max_duration_s:
             error = f"trial hit the {config.max_duration_s:.0f} s limit"
             break
-
-    segments = 0
-    if miner is not None:
-        miner.flush(float(world.t))
-        segments = len(getattr(miner, "records", ()))
-    completed = first_done and not interrupted and (actions[0][1] not in APPROACHING_BEHAVIORS or min_distance >= SOCIAL_DISTANCE_M)
     record = score_trial(
         trial=spec.index, participant=spec.participant, gesture=spec.gesture, take=spec.take,
-        distance_m=distance, facing=spec.facing, stroke=stroke, windows=windows, actions=actions,
-        first_action_completed=completed, min_distance_m=min_distance, contacts=int(world.contacts()),
-        dropped_frames=dropped, duration_s=float(world.t) - t0, sensing=sensing, error=error,
-        segments_mined=segments,
+        distance_m=distance, facing=spec.facing, stroke=stroke, onset=onset, windows=scorer.windows,
+        actions=scorer.actions, first_action_completed=scorer.first_completed, min_distance_m=scorer.min_distance,
+        contacts=int(world.contacts()), dropped_frames=scorer.dropped, duration_s=float(world.t) - t0,
+        sensing=sensing, threshold=threshold, error=error,
+        segments_mined=len(getattr(loop.miner, "records", ())) if loop.miner is not None else 0,
     )
     for obs in observers:
         obs.end_trial(record)
@@ -238,26 +251,39 @@ def load_recognizer(path: str, backend: str = "torch"):
 
 @dataclass
 class ClosedLoop:
-    """A world, a perception stack and a policy wired together; reused across trials."""
+    """A world and the robot's loop (perception stack, policy, the world's G1) wired together; reused across trials."""
 
     world: Any
-    stack: Any
-    policy: Any
+    loop: GreeterLoop
     recognizer: Any
     sensing: str = "rendered"
     miner_factory: Callable[[TrialSpec], Any] | None = None   # a fresh SegmentMiner per trial
-    camera: Camera | None = None
     on_close: Callable[[], None] | None = None
+
+    @property
+    def stack(self):
+        """The perception stack of the loop."""
+        return self.loop.perception
+
+    @property
+    def policy(self):
+        """The policy of the loop."""
+        return self.loop.policy
 
     def run(self, spec: TrialSpec, config: TrialConfig = TrialConfig(), observers: Sequence[TrialObserver] = ()) -> TrialRecord:
         """Run one trial in this loop."""
-        miner = self.miner_factory(spec) if self.miner_factory is not None else None
+        self.loop.miner = self.miner_factory(spec) if self.miner_factory is not None else None
+        threshold = float(getattr(getattr(self.loop.policy, "params", None), "threshold", 0.7))
         try:
-            return run_trial(self.world, self.stack, self.policy, spec, config, camera=self.camera,
-                             miner=miner, observers=observers, sensing=self.sensing)
+            record = run_trial(self.world, self.loop, spec, config, observers=observers, sensing=self.sensing,
+                               threshold=threshold)
+            if self.loop.miner is not None:
+                self.loop.miner.flush(float(self.world.t))
+            return record
         finally:
-            if miner is not None:
-                miner.close()
+            if self.loop.miner is not None:
+                self.loop.miner.close()
+                self.loop.miner = None
 
     def close(self) -> None:
         """Release the world (renderer) and whatever the miners wrote into."""
@@ -278,11 +304,12 @@ def make_closed_loop(
     tracker_wrapper=None,
     pose_wrapper=None,
     camera_wrapper=None,
+    robot_wrapper=None,
 ) -> ClosedLoop:
-    """Build the G1 world, the perception stack and the conservative policy for ``recognizer``.
+    """Build the G1 world, the perception stack, the conservative policy and the loop for ``recognizer``.
 
     The wrappers (each ``component -> component``) let callers inject faults at one edge of the
-    stack without touching the others.
+    loop without touching the others.
     """
     from policies.conservative import ConservativeParams, ConservativePolicy
     from sg.perception.stack import PerceptionStack
@@ -290,12 +317,14 @@ def make_closed_loop(
     from sim.world import World, WorldConfig
 
     world = World(WorldConfig(sensing=sensing), seed=world_seed)
-    ident = lambda c: c
+    ident = lambda c: c  # noqa: E731
     detector = (detector_wrapper or ident)(world.detector)
     tracker = (tracker_wrapper or ident)(BotSortTracker())
     pose = (pose_wrapper or ident)(world.pose_estimator)
-    camera = camera_wrapper(world.camera) if camera_wrapper is not None else None
+    camera: Camera = (camera_wrapper or ident)(world.camera)
+    robot = (robot_wrapper or ident)(world.robot)
     stack = PerceptionStack(detector, tracker, pose, recognizer)
     policy = ConservativePolicy(policy_params if policy_params is not None else ConservativeParams())
-    return ClosedLoop(world=world, stack=stack, policy=policy, recognizer=recognizer, sensing=sensing,
-                      miner_factory=miner_factory, camera=camera, on_close=on_close)
+    loop = GreeterLoop(camera, stack, policy, robot, clock=lambda: float(world.t))
+    return ClosedLoop(world=world, loop=loop, recognizer=recognizer, sensing=sensing,
+                      miner_factory=miner_factory, on_close=on_close)

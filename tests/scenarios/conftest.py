@@ -1,22 +1,22 @@
 """Test doubles for the closed loop: a scripted recognizer and a small kinematic world.
 
 The scripted recognizer makes the controller act on demand (the adversarial case for safety
-tests); the kinematic world lets the trial loop's termination and scoring be tested in
-milliseconds, without MuJoCo. Real-world tests use ``sim.world.World``.
+tests); the kinematic world (the real G1 backend, no MuJoCo) lets the trial's termination and
+scoring be tested in milliseconds. Real-world tests use ``sim.world.World``.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 import pytest
 
-from sg.robot import SOCIAL_DISTANCE_M
+from sg.hardware.g1 import G1Robot, G1RobotConfig
+from sg.hardware.g1_link import DryRunLink
 from sg.skeleton import HRI_LAYOUT
-from sg.types import ALL_CLASSES, Behavior, Command, Detections, Frame, PersonPose, Prediction, RobotState
+from sg.types import ALL_CLASSES, Command, Detections, Frame, PersonPose, Prediction
 
 
 class ScriptedRecognizer:
@@ -57,53 +57,35 @@ class _Config:
     fps: float = 30.0
 
 
-class KinematicRobot:
-    """Approaches at 0.5 m/s and stops at ``stop_at``; arm behaviours keep it busy for a while."""
+class LoggedG1Robot(G1Robot):
+    """The real G1 backend over a dry-run link, keeping the commands it executed."""
 
-    SPEED = 0.5
-    ARM_S = {Behavior.WAVE_BACK: 1.0, Behavior.WAIT: 0.5, Behavior.HALT: 0.0}
-
-    def __init__(self, world):
-        self.world = world
-        self.reset()
-
-    def reset(self):
-        self.x = 0.0
-        self.behavior = Behavior.NONE
-        self.goal_x = None
-        self.busy_until = -1.0
+    def __init__(self, clock):
+        super().__init__(DryRunLink(), G1RobotConfig(), clock)
         self.executed: list[Command] = []
 
-    def execute(self, command: Command):
+    def execute(self, command: Command) -> None:
         self.executed.append(command)
-        self.behavior = command.behavior
-        if command.behavior in (Behavior.APPROACH, Behavior.HANDSHAKE, Behavior.SALUTE, Behavior.ACKNOWLEDGE):
-            self.goal_x = self.world.person_x - max(command.stop_at, SOCIAL_DISTANCE_M)
-        else:
-            self.goal_x = None
-            self.busy_until = self.world.t + self.ARM_S.get(command.behavior, 0.5)
+        super().execute(command)
 
-    def advance(self, dt):
-        if self.goal_x is not None:
-            self.x = min(self.goal_x, self.x + self.SPEED * dt)
-            if self.x >= self.goal_x - 1e-9:
-                self.goal_x = None
-
-    def state(self):
-        moving = self.goal_x is not None
-        return RobotState(t=self.world.t, busy=moving or self.world.t < self.busy_until, moving=moving,
-                          behavior=self.behavior, base_xy=(self.x, 0.0))
+    def reset(self, now: float = 0.0) -> None:
+        super().reset(now)
+        self.executed = []
 
 
 class KinematicWorld:
-    """One person standing at ``distance`` straight ahead; boxes and keypoints from a fixed layout."""
+    """One person standing at ``distance`` straight ahead of the real G1 backend, which dead-reckons its base.
+
+    Boxes and keypoints come from a fixed layout; the perceived distance follows the robot's own
+    odometry, as a depth camera's would.
+    """
 
     def __init__(self, drop_every: int = 0):
         self.config = _Config()
         self.t = 0.0
         self.people = []
         self.person_x = 2.0
-        self.robot = KinematicRobot(self)
+        self.robot = LoggedG1Robot(lambda: self.t)
         self.camera = self
         self.detector = self
         self.pose_estimator = self
@@ -116,15 +98,16 @@ class KinematicWorld:
         self.person_x = float(people[0].distance)
         self.t = 0.0
         self._index = 0
-        self.robot.reset()
+        self.robot.reset(0.0)
 
     def step(self):
-        dt = 1.0 / self.config.fps
-        self.t = round(self.t + dt, 9)
-        self.robot.advance(dt)
+        self.t = round(self.t + 1.0 / self.config.fps, 9)
 
     def person_distance(self, i):
-        return self.person_x - self.robot.x
+        return self.person_x - self.robot.state().base_xy[0]
+
+    def person_for_box(self, xyxy):
+        return 0
 
     def min_person_distance(self):
         return self.person_distance(0)
