@@ -1,6 +1,7 @@
 """ConservativePolicy: the paper's rules, its safety invariants under random streams, its parameter files."""
 
 import json
+from pathlib import Path
 import math
 
 import numpy as np
@@ -256,11 +257,15 @@ def test_reset_forgets_stop_and_cooldown():
 # --- parameters ------------------------------------------------------------------------------
 
 
-def test_defaults_are_the_papers():
+def test_defaults_are_the_papers_plus_the_engage_dwell():
     p = ConservativeParams()
     assert p.threshold == 0.7 and p.cooldown_s == 5.0 and p.approach_stop_distance_m == 1.0
     assert p.face_gated_classes == ("idle", "scratch_head") and p.smoothing_windows == 1
-    assert p.engage_dwell_s == 0.0  # the paper engages an idle, facing person at once
+    # ours: a live trial's idle lead-in lasts up to 3 s, so engaging waits longer than that
+    assert p.engage_dwell_s == 3.5
+    # the paper engages an idle, facing person at once: its parameter file says so
+    paper = ConservativeParams.load(Path(__file__).resolve().parents[2] / "policies" / "params" / "paper.json")
+    assert paper.engage_dwell_s == 0.0 and paper.threshold == 0.7
 
 
 def test_params_round_trip_through_json(tmp_path):

@@ -98,4 +98,18 @@ def test_summarize_groups_and_acted_precision():
     assert s["safety"]["stop_approach"] == 0 and s["safety"]["closer_than_social"] == 0
     assert s["safety"]["closest_approach_m"] == pytest.approx(2.0)
     assert list(s["per_gesture"]) == ["wave", "stop", "thumbs_up"]   # vocabulary order
-    assert s["failures"] == {"no_action": 1, "wrong_action": 1, "not_completed": 0}
+    assert {k: v for k, v in s["failures"].items() if v} == {"no_action": 1, "wrong_action": 1}
+    assert [r.failure for r in records] == ["", "wrong_action", "no_action", ""]
+
+
+def test_failure_causes_name_the_first_reason():
+    assert trial("come", windows=[window(2.0, "come", p=0.6)]).failure == "below_threshold"
+    assert trial("come", windows=[window(2.0, "come", p=0.9)]).failure == "no_action"
+    assert trial("come").failure == "lost_track"
+    early = trial("wave", windows=[window(2.0, "wave")], actions=[(0.4, Behavior.APPROACH)], onset=0.8)
+    assert early.acted_in_lead_in and early.failure == "acted_in_lead_in"
+    assert early.time_to_action_s == pytest.approx(-0.4)
+    late = trial("come", windows=[window(2.0, "come")], actions=[(2.0, Behavior.APPROACH)], completed=False)
+    assert late.failure == "not_completed" and not late.acted_in_lead_in
+    assert trial("come", error="boom").failure == "error"
+    assert trial("idle", facing=3.1).failure == ""   # not facing: doing nothing is the success
