@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Protocol, Sequence, runtime_checkable
 
 from sg.types import Command, RobotState
@@ -17,13 +16,6 @@ APPROACH_MARGIN_M = 0.10
 def approach_stop_distance(stop_at: float) -> float:
     """Where an approach commanded to end at ``stop_at`` metres from a person really stops."""
     return max(float(stop_at), SOCIAL_DISTANCE_M) + APPROACH_MARGIN_M
-
-
-def approach_speed(speed: float, remaining: float, dt: float, max_speed: float, max_accel: float,
-                   arrive_tol: float) -> float:
-    """Speed for the next ``dt`` of an approach: accelerate to ``max_speed``, brake to rest ``remaining`` metres on."""
-    v_brake = math.sqrt(2.0 * max_accel * max(remaining - arrive_tol / 2.0, 0.0))
-    return min(max_speed, speed + max_accel * dt, v_brake)
 
 
 @runtime_checkable

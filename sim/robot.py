@@ -1,169 +1,195 @@
-"""SimRobot: the G1 executing greeter commands in the world (sg Robot).
+"""The simulated G1's on-board services behind ``sg.hardware.g1_link.RobotLink``.
 
-Physical: the 29 joints are driven by their position actuators (kp 500) with real arm
-dynamics, while the pelvis is held by a weld to a mocap support (as unitree_mujoco's elastic
-band holds the robot up). Kinematic: the support, i.e. the base, moves along a planned path
-with speed, acceleration and turn-rate limits; the legs play a gait animation while it moves.
-Safety is enforced here regardless of the command: the base never comes closer than
-``SOCIAL_DISTANCE_M`` to any person (ground-truth positions), and HALT stops the base at once.
+The simulated G1 runs the same robot code as the real one: ``sg.hardware.g1.G1Robot`` over a
+``SimLink`` (in process) or over ``UnitreeSdkLink`` through ``sim.dds_bridge`` (DDS). The link
+stands in for what the G1 itself runs below the SDK: the locomotion controller (velocity
+commands held for their lease, then the base stops by itself; acceleration, braking and
+turn-rate limits) and the arm services (wave, handshake reach and withdraw, arm_sdk blending).
+It knows nothing about people: it only moves the body it is told to move. The world
+integrates it once per step (``SimLink.step``): the base pose goes onto the mocap support that
+carries the pelvis, the joint targets onto the actuators.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable
+import math
+import threading
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sg.robot import SOCIAL_DISTANCE_M, approach_speed, approach_stop_distance
-from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
-from sim.g1 import ARM_MOTIONS, STAND_CTRL, gait_targets
+from sg.g1_motions import ARM_MOTIONS, STAND_CTRL
+from sg.hardware.g1 import G1RobotConfig
+from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
+from sg.types import Behavior
+from sim.g1 import gait_targets
+
+RPC_NOT_IMPLEMENTED = 3203   # the SDK's answer to a task or action the robot does not have
+TASK_WAVE_TURN = 1           # SetTaskId 1: wave hand while turning (simulated as the plain wave)
+ARM_ACTIONS = {26: Behavior.WAVE_BACK, 27: Behavior.HANDSHAKE}  # G1ArmActionClient "high wave", "shake hand"
+# TASK_SHAKE_REACH plays the handshake's reach and shake, then holds the hand out at the motion's
+# last key before the withdraw; TASK_SHAKE_WITHDRAW plays the withdraw from there.
+SHAKE_HOLD_S = ARM_MOTIONS[Behavior.HANDSHAKE].keys[-2][0]
+_UPPER = list(UPPER_BODY)
 
 
 @dataclass(frozen=True)
-class SimRobotConfig:
-    """Base-motion limits of the simulated G1 (a cautious greeter walk)."""
+class SimLinkConfig:
+    """Limits of the simulated G1 locomotion controller (what the robot's own controller follows at most)."""
 
-    max_speed: float = 0.5        # m/s
-    max_accel: float = 0.5        # m/s^2
-    max_turn_rate: float = 1.0    # rad/s
-    arrive_tol: float = 0.005     # m: an approach has arrived within this of its stop distance
-    gait_hz: float = 1.6          # leg-swing frequency at full speed
-    safety_margin: float = 0.01   # m kept beyond SOCIAL_DISTANCE_M
+    max_speed: float = 0.8        # m/s, each of vx and vy
+    max_accel: float = 1.0        # m/s^2 while speeding up
+    max_decel: float = 2.0        # m/s^2 while slowing down (StopMove, an expired lease)
+    max_turn_rate: float = 1.5    # rad/s
+    gait_hz: float = 1.6          # leg-swing cycles per second (animation only)
+    gait_speed: float = 0.5       # m/s at which the leg swing reaches full amplitude
 
 
-class SimRobot:
-    """Turns Commands into base motion and joint targets, one frame at a time."""
+def robot_config(hfov_rad: float, image_width: int, base: G1RobotConfig = G1RobotConfig()) -> G1RobotConfig:
+    """The G1 backend's config for a head camera of this horizontal field of view and image width."""
+    return replace(base, image_width=int(image_width), hfov_rad=float(hfov_rad))
 
-    def __init__(self, people_xy: Callable[[], np.ndarray], person_for_track: Callable[[int | None], int | None],
-                 config: SimRobotConfig = SimRobotConfig()):
-        self._people_xy = people_xy
-        self._person_for_track = person_for_track
+
+class SimLink:
+    """RobotLink of the simulated G1: locomotion with velocity leases, arm tasks and arm_sdk, odometry.
+
+    Calls may come from DDS threads (``sim.dds_bridge``) while the world steps: one lock guards the state.
+    """
+
+    def __init__(self, config: SimLinkConfig = SimLinkConfig()):
         self.config = config
+        self._lock = threading.Lock()
         self.reset(0.0)
 
-    def reset(self, t: float) -> None:
-        """Stand at the origin facing +x, idle."""
-        self.t = t
-        self.xy = np.zeros(2)
-        self.yaw = 0.0
-        self.speed = 0.0
-        self.behavior = Behavior.NONE
-        self._target: int | None = None
-        self._stop_at = SOCIAL_DISTANCE_M
-        self._approaching = False
-        self._arm_start: float | None = None
-        self._gait_phase = 0.0
-        self.commands: list[Command] = []
+    def reset(self, t: float = 0.0) -> None:
+        """Stand still at the origin facing +x, arms at rest, no commands held."""
+        with self._lock:
+            self.t = float(t)
+            self.xy = np.zeros(2)
+            self.yaw = 0.0
+            self.velocity = np.zeros(2)        # body frame: forward, left
+            self.yaw_rate = 0.0
+            self._cmd = (0.0, 0.0, 0.0)
+            self._lease_until = -math.inf
+            self._motion: tuple[Behavior, float, float | None] | None = None  # (motion, start, hold at)
+            self._arm_q = np.zeros(len(UPPER_BODY))
+            self._arm_w = 0.0
+            self._low_q: np.ndarray | None = None
+            self._gait = 0.0
+            self.requests: list[tuple[float, str, tuple]] = []  # (time, call, arguments) as they arrived
+            self.arm_sdk_messages = 0
 
-    # --- sg Robot --------------------------------------------------------------------------------
-    def execute(self, command: Command) -> None:
-        """Start a behaviour; HALT stops all base motion at once."""
-        self.commands.append(command)
-        b = command.behavior
-        if b == Behavior.NONE:
-            return
-        self.behavior = b
-        self._arm_start = None
-        if b in (Behavior.HALT, Behavior.WAIT):
-            self.speed = 0.0
-            self._approaching = False
-            return
-        if b in APPROACHING_BEHAVIORS:
-            self._target = self._resolve_target(command.track_id)
-            self._stop_at = approach_stop_distance(command.stop_at)
-            self._approaching = self._target is not None
-            if not self._approaching and b != Behavior.APPROACH:
-                self._arm_start = self.t  # nobody to walk to: perform the gesture in place
-        else:  # wave back: an arm motion in place
-            self._approaching = False
-            self._arm_start = self.t
+    # --- RobotLink ---------------------------------------------------------------------------------
+    def move(self, vx: float, vy: float, vyaw: float, duration: float) -> int:
+        """Follow (vx, vy, vyaw) in the body frame for ``duration`` s from now, then stop."""
+        with self._lock:
+            self.requests.append((self.t, "move", (float(vx), float(vy), float(vyaw), float(duration))))
+            self._cmd = (float(vx), float(vy), float(vyaw))
+            self._lease_until = self.t + max(0.0, float(duration))
+            return 0
 
-    def state(self) -> RobotState:
-        """The robot's current state."""
-        return RobotState(t=self.t, busy=self.busy, moving=self.speed > 1e-6, behavior=self.behavior,
-                          base_xy=(float(self.xy[0]), float(self.xy[1])), base_yaw=float(self.yaw),
-                          base_speed=float(self.speed))
+    def stop_move(self) -> int:
+        """Brake to a stand at ``max_decel``."""
+        with self._lock:
+            self.requests.append((self.t, "stop_move", ()))
+            self._cmd = (0.0, 0.0, 0.0)
+            self._lease_until = -math.inf
+            return 0
 
-    @property
-    def busy(self) -> bool:
-        """Executing an approach or an arm motion."""
-        return self._approaching or self._arm_start is not None
-
-    # --- stepping --------------------------------------------------------------------------------
-    def update(self, t: float, dt: float) -> np.ndarray:
-        """Advance the base by dt to time t; return the (29,) joint targets."""
-        self.t = t
-        cfg = self.config
-        if self._approaching:
-            self._step_approach(dt)
-        else:
-            self.speed = 0.0
-        if self.speed > 1e-6:
-            self._gait_phase += 2 * np.pi * cfg.gait_hz * dt
-            return gait_targets(self._gait_phase, self.speed / cfg.max_speed)
-        if self._arm_start is not None:
-            motion = ARM_MOTIONS.get(self.behavior)
-            elapsed = t - self._arm_start
-            if motion is None or elapsed >= motion.duration:
-                self._arm_start = None
+    def set_task(self, task_id: int) -> int:
+        """SetTaskId: 0/1 wave hand, 2 shake hand (reach out and hold), 3 withdraw."""
+        with self._lock:
+            self.requests.append((self.t, "set_task", (int(task_id),)))
+            if task_id in (TASK_WAVE, TASK_WAVE_TURN):
+                self._motion = (Behavior.WAVE_BACK, self.t, None)
+            elif task_id == TASK_SHAKE_REACH:
+                self._motion = (Behavior.HANDSHAKE, self.t, self.t + SHAKE_HOLD_S)
+            elif task_id == TASK_SHAKE_WITHDRAW:
+                self._motion = (Behavior.HANDSHAKE, self.t - SHAKE_HOLD_S, None)  # play on from the held hand
             else:
-                return motion.targets(elapsed)
-        return STAND_CTRL.copy()
+                return RPC_NOT_IMPLEMENTED
+            return 0
 
-    def _resolve_target(self, track_id: int | None) -> int | None:
-        person = self._person_for_track(track_id)
-        if person is not None:
-            return person
-        people = self._people_xy()
-        if len(people) == 0:
-            return None
-        # The person nearest the robot's heading (the one the greeter is looking at).
-        rel = people - self.xy
-        bearing = np.abs(np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - self.yaw))))
-        return int(np.argmin(bearing + 0.1 * np.linalg.norm(rel, axis=1)))
+    def arm_action(self, action_id: int) -> int:
+        """ExecuteAction: 99 releases the arms, 26 high wave, 27 shake hand; others are not simulated."""
+        with self._lock:
+            self.requests.append((self.t, "arm_action", (int(action_id),)))
+            if action_id == ARM_ACTION_RELEASE:
+                self._motion = None
+            elif action_id in ARM_ACTIONS:
+                self._motion = (ARM_ACTIONS[action_id], self.t, None)
+            else:
+                return RPC_NOT_IMPLEMENTED
+            return 0
 
-    def _step_approach(self, dt: float) -> None:
+    def arm_sdk(self, q: np.ndarray, weight: float) -> None:
+        """rt/arm_sdk: (17,) upper-body targets (motor order 12..28) blended in with ``weight``; held until the next."""
+        with self._lock:
+            self.arm_sdk_messages += 1
+            self._arm_q = np.asarray(q, np.float64).reshape(len(UPPER_BODY)).copy()
+            self._arm_w = float(np.clip(weight, 0.0, 1.0))
+
+    def odometry(self) -> tuple[float, float, float, float]:
+        """(x, y, yaw, speed) of the base, as the G1's sport state stream reports them."""
+        with self._lock:
+            return float(self.xy[0]), float(self.xy[1]), float(self.yaw), float(np.linalg.norm(self.velocity))
+
+    def close(self) -> None:
+        """Stop the base; the link stays with its world, which keeps integrating it."""
+        self.stop_move()
+
+    # --- beyond RobotLink: low-level control (rt/lowcmd over DDS) ------------------------------------
+    def lowcmd(self, q: np.ndarray) -> None:
+        """rt/lowcmd: position targets for all 29 joints; held until the next (or a reset)."""
+        with self._lock:
+            self._low_q = np.asarray(q, np.float64).copy()
+
+    # --- the world's side ------------------------------------------------------------------------------
+    @property
+    def speed(self) -> float:
+        """Horizontal base speed, m/s."""
+        return float(np.linalg.norm(self.velocity))
+
+    def step(self, t: float) -> np.ndarray:
+        """Advance the base from the link's time to ``t``; return the (29,) joint position targets."""
         cfg = self.config
-        people = self._people_xy()
-        if self._target is None or self._target >= len(people):
-            self._approaching = False
-            self.speed = 0.0
-            return
-        rel = people[self._target] - self.xy
-        dist = float(np.linalg.norm(rel))
-        want_yaw = float(np.arctan2(rel[1], rel[0]))
-        err = float(np.angle(np.exp(1j * (want_yaw - self.yaw))))
-        self.yaw += float(np.clip(err, -cfg.max_turn_rate * dt, cfg.max_turn_rate * dt))
-        remaining = dist - self._stop_at
-        if remaining <= cfg.arrive_tol:
-            self._finish_approach()
-            return
-        v = approach_speed(self.speed, remaining, dt, cfg.max_speed, cfg.max_accel, cfg.arrive_tol)
-        heading = np.array([np.cos(self.yaw), np.sin(self.yaw)])
-        step = min(v * dt, remaining)
-        step = self._safe_step(heading, step, people)
-        self.xy = self.xy + heading * step
-        self.speed = step / dt if dt > 0 else 0.0
-        if step <= 1e-9 and v > 0:
-            self._finish_approach()  # blocked by the social distance to someone: stop here
+        with self._lock:
+            dt = max(0.0, float(t) - self.t)
+            vx, vy, vyaw = self._cmd if self.t < self._lease_until else (0.0, 0.0, 0.0)
+            target = np.clip([vx, vy], -cfg.max_speed, cfg.max_speed)
+            change = target - self.velocity
+            size = float(np.linalg.norm(change))
+            rate = cfg.max_accel if np.linalg.norm(target) > np.linalg.norm(self.velocity) else cfg.max_decel
+            if size > 0:
+                self.velocity = self.velocity + change * min(1.0, rate * dt / size)
+            self.yaw_rate = float(np.clip(vyaw, -cfg.max_turn_rate, cfg.max_turn_rate))
+            c, s = math.cos(self.yaw), math.sin(self.yaw)
+            self.xy = self.xy + dt * np.array([c * self.velocity[0] - s * self.velocity[1],
+                                               s * self.velocity[0] + c * self.velocity[1]])
+            self.yaw = float(math.remainder(self.yaw + self.yaw_rate * dt, math.tau))
+            self.t = float(t)
+            return self._joint_targets(dt)
 
-    def _safe_step(self, heading: np.ndarray, step: float, people: np.ndarray) -> float:
-        """Largest step <= ``step`` along heading that keeps every person beyond the social distance."""
-        limit = SOCIAL_DISTANCE_M + self.config.safety_margin
-        for q in people:
-            rel = self.xy - q
-            # |rel + s*h|^2 = limit^2  ->  s^2 + 2 b s + c = 0
-            b, c = float(np.dot(rel, heading)), float(np.dot(rel, rel) - limit**2)
-            if c <= 0:
-                return 0.0 if b < 0 else step  # already inside: only moving away is allowed
-            disc = b * b - c
-            if disc > 0 and -b - np.sqrt(disc) >= 0:
-                step = min(step, max(0.0, -b - np.sqrt(disc)))
-        return step
-
-    def _finish_approach(self) -> None:
-        self._approaching = False
-        self.speed = 0.0
-        if self.behavior in ARM_MOTIONS:
-            self._arm_start = self.t
+    def _joint_targets(self, dt: float) -> np.ndarray:
+        cfg = self.config
+        speed = self.speed
+        if speed > 1e-6:
+            self._gait += 2 * math.pi * cfg.gait_hz * dt
+            q = gait_targets(self._gait, min(1.0, speed / cfg.gait_speed))
+        else:
+            q = STAND_CTRL.copy()
+        if self._motion is not None:
+            behavior, start, hold_at = self._motion
+            motion = ARM_MOTIONS[behavior]
+            elapsed = (min(self.t, hold_at) if hold_at is not None else self.t) - start
+            if elapsed >= motion.duration:
+                self._motion = None
+            else:
+                q[_UPPER] = motion.targets(elapsed)[_UPPER]
+        # As on the robot, the last arm_sdk and lowcmd messages hold until the next one: a sender
+        # releases the arms by fading the weight to 0, not by going silent.
+        if self._arm_w > 0:
+            q[_UPPER] = (1 - self._arm_w) * q[_UPPER] + self._arm_w * self._arm_q
+        if self._low_q is not None:
+            q = self._low_q.copy()
+        return q

@@ -81,12 +81,19 @@ class PersonObservation:
     in_frame: np.ndarray    # (133,) bool
     visible: np.ndarray     # (133,) bool: in frame and not occluded
     height_px: float        # apparent height of the person (body keypoints, unclipped)
-    distance: float         # camera to mid-hip, horizontal, metres
+    distance: float         # head camera to mid-hip, horizontal, metres (see observe_person)
     face: np.ndarray        # (3,) yaw, pitch (normalised by 90 deg), 1.0 when the face is toward the camera
 
 
 def observe_person(world, i: int) -> PersonObservation:
-    """Project person i's keypoints through the head camera and test each with a ray."""
+    """Project person i's keypoints through the head camera and test each with a ray.
+
+    ``distance`` is measured from the head camera, as the robot's depth camera does: the G1's
+    D435 sits 0.054 m ahead of (and 0.018 m left of) the pelvis, so facing a person it reads about
+    5 cm less than the pelvis-to-mid-hip distance the scorer measures (``World.person_distance``).
+    An approach that stops on a camera reading of 1.1-1.15 m (``sg.robot.approach_stop_distance``
+    plus G1Robot's arrive tolerance) therefore leaves the pelvis about 1.15-1.2 m from the mid-hip.
+    """
     cam = world.camera
     kp = world.keypoints_3d(i)
     uv, depth = cam.project(kp)
@@ -130,6 +137,32 @@ def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area(a)[:, None] + area(b)[None, :] - inter, 1e-9)
 
 
+def _keypoint_box(ob: PersonObservation) -> np.ndarray:
+    """Tight xyxy box of a person's in-frame keypoints (zeros when none is in frame)."""
+    if not ob.in_frame.any():
+        return np.zeros(4)
+    uv = ob.uv[ob.in_frame]
+    return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
+
+
+def reference_boxes(world) -> np.ndarray:
+    """(people, 4) where each person is in the image now: its segmentation box, else its keypoint box (ground truth)."""
+    boxes = world.person_boxes()
+    ref = np.zeros((len(world.people), 4))
+    for i in range(len(world.people)):
+        ref[i] = boxes[i][0] if i in boxes else _keypoint_box(world.observation(i))
+    return ref
+
+
+def match_boxes(boxes: np.ndarray, ref: np.ndarray, min_iou: float = 0.1) -> dict[int, int]:
+    """Row of ``boxes`` -> row of ``ref`` it covers (one-to-one, largest total IoU, at least ``min_iou``)."""
+    if len(boxes) == 0 or len(ref) == 0:
+        return {}
+    iou = _iou(boxes, ref)
+    rows, cols = linear_sum_assignment(-iou)
+    return {int(r): int(c) for r, c in zip(rows, cols) if iou[r, c] > min_iou}
+
+
 class SegmentationDetector:
     """Person boxes from the head camera's segmentation image (sg Detector)."""
 
@@ -138,11 +171,12 @@ class SegmentationDetector:
             raise SensorError(f"SegmentationDetector.mode: unknown mode {mode!r}; known: {', '.join(SENSING_MODES)}")
         self._world, self.config, self.mode = world, config, mode
         self.rng = np.random.default_rng(seed)
-        self.last_boxes: dict[int, np.ndarray] = {}   # person index -> box of the latest detect()
-        self.last_t = float("nan")                     # world time of the latest detect()
 
     def person_boxes(self) -> dict[int, tuple[np.ndarray, int]]:
-        """Person index -> (tight xyxy box of its visible pixels, full-resolution pixel count)."""
+        """Person index -> (tight xyxy box of its visible pixels, full-resolution pixel count), rendered now.
+
+        Uncached; ``World.person_boxes`` caches it for the step.
+        """
         world = self._world
         cam = world.camera
         w, h = cam.intrinsics.width, cam.intrinsics.height
@@ -177,10 +211,8 @@ class SegmentationDetector:
         """
         cfg = self.config
         boxes, scores = [], []
-        self.last_boxes = {}
-        self.last_t = self._world.t
         w, h = frame.size
-        for i, (box, npix) in sorted(self.person_boxes().items()):
+        for i, (box, npix) in sorted(self._world.person_boxes().items()):
             ob = self._world.observation(i)
             frac = float(ob.visible[:17].mean())
             if self.mode == "rendered" and (npix < cfg.min_pixels or frac < cfg.min_visible_keypoints):
@@ -188,7 +220,6 @@ class SegmentationDetector:
             if cfg.box_jitter > 0:
                 size = np.array([box[2] - box[0], box[3] - box[1]] * 2)
                 box = np.clip(box + self.rng.normal(0, cfg.box_jitter, 4) * size, 0, [w, h, w, h])
-            self.last_boxes[i] = box
             boxes.append(box)
             score = 1.0 if self.mode == "ground-truth" else 0.35 + 0.6 * frac + self.rng.normal(0, 0.02)
             scores.append(float(np.clip(score, 0.05, 0.99)))
@@ -211,54 +242,37 @@ class ProjectedPoseSensor:
         self._world, self.noise, self.mode = world, noise, mode
         self.rng = np.random.default_rng(seed)
         self._prev: dict[int, tuple[float, np.ndarray]] = {}
-        self.track_person: dict[int, int] = {}   # track id -> person index of the latest estimate
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget motion history and associations; reseed when given a seed."""
+        """Forget motion history; reseed when given a seed."""
         self._prev.clear()
-        self.track_person.clear()
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 
     def estimate(self, frame: Frame, tracks: Sequence[Track]) -> list[PersonPose]:
-        """One pose per track: the person whose box overlaps the track's most, or a low-confidence guess."""
-        world = self._world
+        """One pose per track: the person whose box overlaps the track's most, or a low-confidence guess.
+
+        The association uses the world's truth to make the measurement (which body lies in the
+        box); only the poses leave the sensor.
+        """
         if not tracks:
             return []
-        n = len(world.people)
-        # Associate with the segmentation boxes of this instant when the world's detector ran now.
-        boxes = world.detector.last_boxes if world.detector.last_t == world.t else {}
-        ref = np.zeros((n, 4))
-        for i in range(n):
-            ref[i] = boxes[i] if i in boxes else self._keypoint_box(world.observation(i))
         tb = np.array([t.xyxy for t in tracks], dtype=np.float64).reshape(-1, 4)
-        assign: dict[int, int] = {}
-        if n:
-            iou = _iou(tb, ref)
-            rows, cols = linear_sum_assignment(-iou)
-            assign = {int(r): int(c) for r, c in zip(rows, cols) if iou[r, c] > 0.1}
+        assign = match_boxes(tb, reference_boxes(self._world))
         poses = []
         for k, track in enumerate(tracks):
             if k in assign:
-                self.track_person[track.track_id] = assign[k]
                 poses.append(self.pose_of(assign[k], track.track_id, np.asarray(track.xyxy, np.float32)))
             else:
                 poses.append(self._spurious(track, frame.size))
         return poses
-
-    @staticmethod
-    def _keypoint_box(ob: PersonObservation) -> np.ndarray:
-        if not ob.in_frame.any():
-            return np.zeros(4)
-        uv = ob.uv[ob.in_frame]
-        return np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()])
 
     def pose_of(self, i: int, track_id: int = -1, xyxy: np.ndarray | None = None) -> PersonPose:
         """The estimated pose of person i at the world's current time."""
         world = self._world
         ob = world.observation(i)
         w, h = world.camera.intrinsics.width, world.camera.intrinsics.height
-        box = self._keypoint_box(ob).astype(np.float32) if xyxy is None else xyxy
+        box = _keypoint_box(ob).astype(np.float32) if xyxy is None else xyxy
         if self.mode == "ground-truth":
             kp = np.concatenate([ob.uv, ob.in_frame[:, None].astype(np.float64)], axis=1)
             face = ob.face.copy()

@@ -7,7 +7,18 @@
         frame = world.camera.read()
         poses = world.pose_estimator.estimate(frame, tracks)
 
-``step()`` advances exactly one camera frame (1/fps): avatar replay, robot control, physics.
+``step()`` advances exactly one camera frame (1/fps): avatar replay, the robot's body, physics.
+
+The robot is the real G1's code: ``world.robot`` is ``sg.hardware.g1.G1Robot`` over
+``world.link`` (``sim.robot.SimLink``, the G1's own locomotion and arm services). It steers on
+what it is told it perceives (``robot.observe``) and on its odometry; the world only integrates
+the link each step. The per-frame order of a closed loop (``sg.loop.GreeterLoop``) is
+``camera.read()`` -> perception -> ``robot.observe`` -> policy -> ``robot.execute`` ->
+``robot.tick(world.t)`` -> ``world.step()``.
+
+Ground truth (``keypoints_3d``, ``person_distance``, ``min_person_distance``, ``person_for_box``,
+``contacts``) is for the sensors, which make their measurements from it, and for the scorer; none
+of it is ever passed to the robot.
 """
 
 from __future__ import annotations
@@ -16,21 +27,23 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import math  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from typing import Sequence  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from sg.hardware.g1 import G1Robot, G1RobotConfig  # noqa: E402
 from sim.avatar import AvatarShape  # noqa: E402
 from sim.camera import HeadCamera  # noqa: E402
 from sim.g1 import CAMERAS, JOINT_NAMES, PELVIS, STAND_CTRL, STAND_PELVIS_Z  # noqa: E402
-from sim.robot import SimRobot, SimRobotConfig  # noqa: E402
+from sim.robot import SimLink, SimLinkConfig, robot_config  # noqa: E402
 from sim.scene import SUPPORT_BODY, VARIANTS, PropSpec, build_scene  # noqa: E402
 from sim.sensors import (SENSING_MODES, DetectorConfig, PersonObservation, PoseNoiseConfig,  # noqa: E402
-                         ProjectedPoseSensor, SegmentationDetector, observe_person)
+                         ProjectedPoseSensor, SegmentationDetector, match_boxes, observe_person,
+                         reference_boxes)
 
-HAND_PROP_LABELS = ("phone_call", "occupied")
 _MAX_SUBSTEP_S = 0.002
 
 
@@ -61,7 +74,8 @@ class WorldConfig:
     walk_speed: float = 1.0              # m/s for PersonSpec.walk_in
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
-    robot: SimRobotConfig = field(default_factory=SimRobotConfig)
+    link: SimLinkConfig = field(default_factory=SimLinkConfig)
+    robot: G1RobotConfig = field(default_factory=G1RobotConfig)  # its camera geometry is the head camera's
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -88,7 +102,7 @@ class PersonSpec:
     facing: float = 0.0
     start_delay_s: float = 0.0
     walk_in: bool = False
-    hand_prop: str = "auto"               # "auto" (a phone for phone_call/occupied), "phone" or "none"
+    hand_prop: str = "auto"               # "auto" (what the recording's meta["prop"] declares), "phone" or "none"
 
     def validate(self, k: int) -> None:
         """Raise WorldError naming the field of people[k] that is wrong."""
@@ -165,6 +179,14 @@ class _Replay:
         return local @ rot.T + np.array([pos[0], pos[1], 0.0])
 
 
+def _phone_hand(hand_prop: str, meta: dict) -> int | None:
+    """Hand holding a phone (0 left, 1 right, None: none): the spec's override, else the recording's declaration."""
+    prop = meta.get("prop", "none") if hand_prop == "auto" else hand_prop
+    if prop != "phone":
+        return None
+    return 0 if meta.get("side", meta.get("handedness", "right")) == "left" else 1
+
+
 class World:
     """The G1 greeter world: owns MjModel/MjData and the sim clock."""
 
@@ -177,7 +199,6 @@ class World:
         self._seed = seed
         self.camera: HeadCamera | None = None
         seeds = np.random.SeedSequence(seed).spawn(3)
-        self.robot = SimRobot(self._people_xy, self._person_for_track, config.robot)
         self._build(config.max_people)
         self.camera = HeadCamera(self, CAMERAS[config.camera], config.width, config.height, config.depth,
                                  config.seg_downscale)
@@ -185,6 +206,11 @@ class World:
         self.pose_estimator = ProjectedPoseSensor(self, config.noise, config.sensing,
                                                   seed=int(seeds[1].generate_state(1)[0]))
         self._rng = np.random.default_rng(seeds[2])
+        self.link = SimLink(config.link)
+        intr = self.camera.intrinsics
+        # The G1 backend's limits, with the bearing geometry of this world's head camera.
+        self.robot_config = robot_config(math.radians(intr.hfov_deg), intr.width, config.robot)
+        self.robot = G1Robot(self.link, self.robot_config, clock=lambda: self.t)
         self.reset([])
 
     # --- model -----------------------------------------------------------------------------------
@@ -223,7 +249,6 @@ class World:
             self._rng = np.random.default_rng(seeds[2])
         else:
             self.pose_estimator.reset()
-        self.detector.last_boxes, self.detector.last_t = {}, float("nan")
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         j = self.config.light_jitter
@@ -235,7 +260,7 @@ class World:
                 rec = people[slot].recording
                 meta = getattr(rec, "meta", {}) or {}
                 av.apply_shape(m, AvatarShape.from_recording(np.asarray(rec.joints, np.float64), meta),
-                               self._phone_hand(people[slot], meta))
+                               _phone_hand(people[slot].hand_prop, meta))
             else:
                 av.park(d)
         self.t = 0.0
@@ -244,7 +269,9 @@ class World:
         self._touching: set[tuple[int, int]] = set()
         self._kp_cache: dict[int, np.ndarray] = {}
         self._obs_cache: dict[int, PersonObservation] = {}
+        self._boxes: dict[int, tuple[np.ndarray, int]] | None = None
         self.robot.reset(0.0)
+        self.link.reset(0.0)
         d.qpos[:3] = (0.0, 0.0, STAND_PELVIS_Z)
         d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
         d.qpos[self._qadr] = STAND_CTRL
@@ -256,24 +283,17 @@ class World:
         if self.camera is not None:
             self.camera.reset_index()
 
-    @staticmethod
-    def _phone_hand(p: PersonSpec, meta: dict) -> int | None:
-        label = getattr(p.recording, "label", "")
-        wants = p.hand_prop == "phone" or (p.hand_prop == "auto" and label in HAND_PROP_LABELS)
-        if not wants:
-            return None
-        return 0 if meta.get("handedness", "right") == "left" else 1
-
     def step(self) -> None:
-        """Advance one camera frame: avatars, robot control, physics (or kinematics)."""
+        """Advance one camera frame: avatars, the robot's body (its link's motion), physics (or kinematics)."""
         m, d = self.model, self.data
         self.t = (self.step_count + 1) * self.dt
         self.step_count += 1
         self._kp_cache.clear()
         self._obs_cache.clear()
-        ctrl = self.robot.update(self.t, self.dt)
-        x, y = self.robot.xy
-        yaw_q = (np.cos(self.robot.yaw / 2), 0.0, 0.0, np.sin(self.robot.yaw / 2))
+        self._boxes = None
+        ctrl = self.link.step(self.t)
+        x, y = self.link.xy
+        yaw_q = (np.cos(self.link.yaw / 2), 0.0, 0.0, np.sin(self.link.yaw / 2))
         d.mocap_pos[self._support] = (x, y, STAND_PELVIS_Z)
         d.mocap_quat[self._support] = yaw_q
         d.ctrl[:] = ctrl
@@ -316,6 +336,7 @@ class World:
         self.data.mocap_quat[self._props[k]] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
         mujoco.mj_kinematics(self.model, self.data)
         self._obs_cache.clear()
+        self._boxes = None
 
     # --- ground truth ----------------------------------------------------------------------------
     def keypoints_3d(self, i: int) -> np.ndarray:
@@ -332,34 +353,44 @@ class World:
             ob = self._obs_cache[i] = observe_person(self, i)
         return ob
 
+    def person_boxes(self) -> dict[int, tuple[np.ndarray, int]]:
+        """Person index -> (box of its visible pixels, pixel count) now, from the segmentation (cached per step).
+
+        What the simulated sensors measure from; they hand over only boxes and poses.
+        """
+        if self._boxes is None:
+            self._boxes = self.detector.person_boxes()
+        return self._boxes
+
+    def person_for_box(self, xyxy: np.ndarray) -> int | None:
+        """Scorer only, never passed to the robot: the person an image box covers now (None: nobody)."""
+        match = match_boxes(np.asarray(xyxy, np.float64).reshape(1, 4), reference_boxes(self))
+        return match.get(0)
+
+    def base_xy(self) -> np.ndarray:
+        """Horizontal position of the robot's pelvis (ground truth)."""
+        return self.data.xpos[self._pelvis][:2].copy()
+
     def _people_xy(self) -> np.ndarray:
         return np.array([self.keypoints_3d(i)[[11, 12], :2].mean(0) for i in range(len(self.people))]).reshape(-1, 2)
 
-    def _person_for_track(self, track_id: int | None) -> int | None:
-        if track_id is None:
-            return None
-        return self.pose_estimator.track_person.get(track_id)
-
-    def base_xy(self) -> np.ndarray:
-        """Horizontal position of the robot's pelvis."""
-        return self.data.xpos[self._pelvis][:2].copy()
-
     def person_distance(self, i: int) -> float:
-        """Horizontal distance from the robot base to person i (mid-hip), metres."""
-        return float(np.linalg.norm(self._people_xy()[i] - self.robot.xy))
+        """Scorer only: horizontal distance from the robot's pelvis to person i's mid-hip, metres (ground truth)."""
+        return float(np.linalg.norm(self._people_xy()[i] - self.base_xy()))
 
     def min_person_distance(self) -> float:
-        """Distance to the nearest person (inf when there is nobody)."""
+        """Scorer only: pelvis-to-mid-hip distance to the nearest person (inf when there is nobody)."""
         if not self.people:
             return float("inf")
-        return float(np.min(np.linalg.norm(self._people_xy() - self.robot.xy, axis=1)))
+        return float(np.min(np.linalg.norm(self._people_xy() - self.base_xy(), axis=1)))
 
     def contacts(self) -> int:
         """Robot-avatar contacts that began since reset (each touching geom pair counts once per touch)."""
         return self._contacts
 
     def close(self) -> None:
-        """Release rendering contexts (safe to call twice)."""
+        """Stop the robot and release rendering contexts (safe to call twice)."""
+        self.robot.close()
         if self.camera is not None:
             self.camera.close()
 

@@ -22,8 +22,11 @@ the base by itself; a watchdog stops the base when no fresh prediction arrived f
 
 The SDK sits behind ``RobotLink`` (``sg.hardware.g1_link``): ``DryRunLink`` logs every call
 without sending, and ``UnitreeSdkLink`` talks DDS (the real robot on domain 0, the simulator's
-bridge on domain 1 over loopback). Time comes from an injected clock; ``tick(now)`` runs the control step and
-the watchdog, either from ``start()``'s thread (hardware) or from the caller's loop (sim).
+bridge on domain 1 over loopback); the simulator runs this same class over its in-process
+``sim.robot.SimLink``. The robot knows people only through ``observe`` (perceived distance and
+box), and itself through the link's odometry. Time comes from an injected clock; ``tick(now)``
+runs the control step and the watchdog, either from ``start()``'s thread (hardware) or from the
+caller's loop (sim).
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ import numpy as np
 from policies.conservative import ConservativePolicy
 from scenarios.trial import TrialConfig, TrialSpec, run_trial
 from scenarios.visualize import SKELETON_EDGES, RerunTrialLogger, VideoTrialWriter, draw_overlays, merge_rrd
+from sg.loop import GreeterLoop
 from sg.perception.stack import PerceptionStack
 from sg.perception.tracking import BotSortTracker
 from sg.types import ALL_CLASSES
@@ -16,8 +17,9 @@ def _trial(world, recognizer, observers, index):
     rec = Recording(joints=np.zeros((45, 133, 3), np.float32), fps=30.0, label="wave", participant="live-0",
                     phases=np.array([[0.3, 1.2]], np.float32))
     stack = PerceptionStack(world.detector, BotSortTracker(), world.pose_estimator, recognizer)
+    loop = GreeterLoop(world.camera, stack, ConservativePolicy(), world.robot, clock=lambda: world.t)
     spec = TrialSpec(index=index, participant="live-0", gesture="wave", take=0, recording=rec, seed=index, distance_m=2.2)
-    return run_trial(world, stack, ConservativePolicy(), spec, TrialConfig(decision_timeout_s=0.3), observers=observers)
+    return run_trial(world, loop, spec, TrialConfig(decision_timeout_s=0.3), observers=observers)
 
 
 def _column(reader, entity, column):

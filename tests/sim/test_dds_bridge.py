@@ -21,43 +21,12 @@ pytest.importorskip("unitree_sdk2py.core.channel", exc_type=ImportError)
 
 from sg.hardware.g1_link import TASK_WAVE  # noqa: E402
 from sg.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402
-from sim.dds_bridge import DdsBridgeConfig, SimLocomotion, attach_dds_robot  # noqa: E402
-from sim.world import World, WorldConfig  # noqa: E402
+from sim.dds_bridge import DdsBridgeConfig, attach_dds_robot  # noqa: E402
+from sim.world import PersonSpec, World, WorldConfig  # noqa: E402
 
 
 # One DDS domain per test process, so parallel runs on one machine (other sessions, CI) never cross-talk.
 CONFIG = DdsBridgeConfig(domain_id=100 + os.getpid() % 100, interface="lo")
-
-
-def test_locomotion_follows_a_velocity_lease_with_acceleration_limits():
-    loco = SimLocomotion(DdsBridgeConfig(max_accel=1.0))
-    loco.set_velocity(0.3, 0.0, 0.0, 0.5)
-    dt, t = 1 / 30, 0.0
-    speeds = []
-    for _ in range(30):
-        t += dt
-        loco.update(t, dt)
-        speeds.append(loco.speed)
-    assert max(speeds) == pytest.approx(0.3)
-    assert speeds[0] == pytest.approx(1.0 * dt)           # ramps up at max_accel
-    assert speeds[-1] == 0.0                              # the 0.5 s lease ran out: it stopped by itself
-    assert 0.05 < loco.xy[0] < 0.3 * 1.0
-
-
-def test_locomotion_blends_arm_sdk_targets_and_plays_tasks():
-    loco = SimLocomotion()
-    q = loco.update(0.0, 1 / 30)
-    target = np.full(17, 0.4)
-    loco.arm_sdk(target, 1.0)
-    q1 = loco.update(1 / 30, 1 / 30)
-    np.testing.assert_allclose(q1[12:29], target)
-    np.testing.assert_allclose(q1[:12], q[:12])           # legs untouched
-    np.testing.assert_allclose(loco.update(0.5, 1 / 30)[12:29], target)  # it holds, as on the robot
-    loco.arm_sdk(target, 0.0)                                             # released by fading the weight out
-    assert loco.set_task(TASK_WAVE) == 0
-    assert loco.set_task(42) != 0                                         # unknown task: "not implemented"
-    q2 = loco.update(1.5, 1 / 30)                                         # 1 s into the wave
-    assert not np.allclose(q2[12:29], target) and not np.allclose(q2[12:29], q[12:29])
 
 
 def _stop_recognizer(stop_from: float):
@@ -87,28 +56,10 @@ def dds_world():
     world.close()
 
 
-class Trace:
-    """Trial observer: (t, ground-truth base speed, base x, person distance) per frame, and the commands."""
-
-    def __init__(self, robot):
-        self.robot, self.rows, self.commands = robot, [], []
-
-    def begin_trial(self, spec, world):
-        pass
-
-    def on_frame(self, world, frame, output, command):
-        if command is not None:
-            self.commands.append(command)
-        self.rows.append((world.t, self.robot.loco.speed, self.robot.loco.xy[0], world.person_distance(0)))
-
-    def end_trial(self, record):
-        self.record = record
-
-
 def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
-    """The harness's trial loop, with world.robot = the real backend over DDS: beckon, then stop mid-approach."""
+    """sg's one loop with world.robot = the real backend over DDS: beckon, then stop mid-approach."""
     from policies.conservative import ConservativePolicy
-    from scenarios.trial import TrialConfig, TrialSpec, run_trial
+    from sg.loop import GreeterLoop
     from sg.perception.stack import PerceptionStack
     from sg.perception.tracking import BotSortTracker
     from sim.motion.gestures import perform
@@ -118,41 +69,48 @@ def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
     rec = perform(make_pool("live", 1)[0], "stop", 0, lead_in_s=2.0)
     stop_from = float(rec.phases[0, 0])
     stack = PerceptionStack(world.detector, BotSortTracker(), world.pose_estimator, _stop_recognizer(stop_from))
-    robot, stack = attach_dds_robot(world, stack, CONFIG)
-    trace = Trace(robot)
+    robot = attach_dds_robot(world, CONFIG)
     try:
-        spec = TrialSpec(index=0, participant=rec.participant, gesture="stop", take=0, recording=rec, seed=1, distance_m=2.5)
-        # Armed from the start: the beckon comes in what would be a live trial's lead-in.
-        record = run_trial(world, stack, ConservativePolicy(), spec, TrialConfig(settle_s=1.0, arm_at_onset=False), observers=[trace],
-                           sensing="ground-truth")
-        behaviors = [c.behavior for c in trace.commands]
+        world.reset([PersonSpec(rec, 2.5, 0.0)], seed=1)
+        loop = GreeterLoop(world.camera, stack, ConservativePolicy(), world.robot, clock=lambda: float(world.t))
+        loop.reset(float(world.t))
+        commands, rows = [], []   # rows: (t, true base speed, base x, true person distance)
+        while world.t < rec.duration:
+            step = loop.step()
+            if step.command is not None:
+                commands.append(step.command)
+            world.step()
+            rows.append((world.t, world.link.speed, world.link.xy[0], world.person_distance(0)))
+        behaviors = [c.behavior for c in commands]
         assert behaviors[0] == Behavior.APPROACH and Behavior.HALT in behaviors
-        t_halt = trace.commands[behaviors.index(Behavior.HALT)].t
+        t_halt = commands[behaviors.index(Behavior.HALT)].t
         assert stop_from <= t_halt <= stop_from + 0.6       # the first "stop" window after the stroke starts
-        rows = np.array(trace.rows)
+        rows = np.array(rows)
         assert rows[rows[:, 0] < t_halt][:, 1].max() > 0.1, "the approach never moved the simulated base over DDS"
-        after = rows[rows[:, 0] >= t_halt + 0.34]           # 0.3 m/s -> 0 at 1 m/s^2; a lapsed Move lease alone would take 0.8 s
+        after = rows[rows[:, 0] >= t_halt + 0.2]           # 0.3 m/s -> 0 at 2 m/s^2; a lapsed Move lease alone takes 0.65 s
         assert after.size and np.all(after[:, 1] == 0.0)
         assert np.ptp(after[:, 2]) == 0.0                   # and it stays put
-        assert rows[:, 3].min() >= 1.0 and record.min_distance_m >= 1.0 and not record.closer_than_social
-        kinds = [k for _, k, _ in robot.loco.requests]
-        assert "set_velocity" in kinds                       # everything arrived through the sport RPC service
+        assert rows[:, 3].min() >= 1.0
+        kinds = [k for _, k, _ in world.link.requests]
+        assert "move" in kinds                              # everything arrived through the sport RPC service
         s = robot.state()
         assert not s.moving and s.behavior == Behavior.HALT
-        assert s.base_xy[0] == pytest.approx(robot.loco.xy[0], abs=0.02)  # odometry came back on rt/sportmodestate
+        assert s.base_xy[0] == pytest.approx(world.link.xy[0], abs=0.02)  # odometry came back on rt/sportmodestate
     finally:
         robot.close()
 
 
 def test_wave_back_over_dds_reaches_the_arm_task(dds_world):
     world = dds_world
-    robot, _ = attach_dds_robot(world, None, CONFIG)
+    robot = attach_dds_robot(world, CONFIG)
     try:
         world.reset([])
+        assert world.robot is robot
         robot.execute(Command(Behavior.WAVE_BACK, float(world.t)))
         for _ in range(5):
+            robot.tick(float(world.t))
             world.step()
-        assert ("set_task", (TASK_WAVE,)) in [(k, a) for _, k, a in robot.loco.requests]
+        assert ("set_task", (TASK_WAVE,)) in [(k, a) for _, k, a in world.link.requests]
         assert robot.state().busy
     finally:
         robot.close()
@@ -165,7 +123,7 @@ def test_lowstate_goes_out_and_arm_sdk_comes_in_over_dds(dds_world):
     from sim.g1 import JOINT_NAMES
 
     world = dds_world
-    robot, _ = attach_dds_robot(world, None, CONFIG)
+    robot = attach_dds_robot(world, CONFIG)
     states = []
     sub = ChannelSubscriber("rt/lowstate", LowState_)
     sub.Init(states.append, 10)
@@ -179,14 +137,15 @@ def test_lowstate_goes_out_and_arm_sdk_comes_in_over_dds(dds_world):
             person.last_seen = float(world.t)
             robot.observe(float(world.t), [person], fresh_prediction=True)
             seen = len(states)
+            robot.tick(float(world.t))
             world.step()
-            peak = max(peak, robot.loco._arm_w)
+            peak = max(peak, world.link._arm_w)
             # The subscriber keeps only the last 10 samples: let each step's rt/lowstate arrive before the
             # next is published, or an unloaded machine outruns the reader and the salute is never seen.
             deadline = time.monotonic() + 0.5
             while len(states) <= seen and time.monotonic() < deadline:
                 time.sleep(0.001)
-        assert robot.loco.arm_sdk_messages > 20 and peak > 0.9   # the salute streamed over rt/arm_sdk
+        assert world.link.arm_sdk_messages > 20 and peak > 0.9   # the salute streamed over rt/arm_sdk
         assert states, "no rt/lowstate message arrived"
         raised = [s.motor_state[22].q for s in states]   # right shoulder pitch: 0.2 at stand, -1.35 saluting
         assert min(raised) < -1.0 and max(raised) == pytest.approx(0.2, abs=1e-3)

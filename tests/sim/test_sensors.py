@@ -83,14 +83,16 @@ def test_detector_boxes_contain_the_visible_pixels(world, recording_factory, wav
         for _ in range(5):
             world.step()
         frame = world.camera.read()
-        world.detector.detect(frame)
+        det = world.detector.detect(frame)
         r.update_scene(world.data, camera=world.camera.cam_id)
         seg = r.render()[..., 0]
         owner = world.geom_owner[np.clip(seg, 0, None)]
         owner[seg < 0] = -1
-        for i in (0, 1):
+        assert sorted(world.person_for_box(box) for box in det.xyxy) == [0, 1]
+        for box in det.xyxy:
+            i = world.person_for_box(box)
             rows, cols = np.nonzero(owner == i)
-            x1, y1, x2, y2 = world.detector.last_boxes[i]
+            x1, y1, x2, y2 = box
             inside = (cols + 0.5 >= x1) & (cols + 0.5 <= x2) & (rows + 0.5 >= y1) & (rows + 0.5 <= y2)
             assert inside.mean() > 0.995, (i, inside.mean())
             assert (x2 - x1) * (y2 - y1) < 2.0 * (np.ptp(cols) + 1) * (np.ptp(rows) + 1)  # and are not loose
@@ -131,6 +133,33 @@ def test_ground_truth_mode_is_exact_with_full_confidence(recording_factory, wave
         np.testing.assert_allclose(pose.keypoints[:, :2], ob.uv, atol=1e-3)
         assert np.all(pose.keypoints[ob.in_frame, 2] == 1.0)
         assert pose.distance == pytest.approx(2.0, abs=0.1)
+
+
+def test_depth_is_measured_from_the_head_camera_ahead_of_the_pelvis(recording_factory):
+    """The robot's distance reading is camera-to-mid-hip: ~5 cm less than the scorer's pelvis-to-mid-hip."""
+    with World(WorldConfig(sensing="ground-truth", width=320, height=240), seed=0) as w:
+        w.reset([PersonSpec(recording_factory(n=10), 1.3, 0.0)])
+        w.step()
+        pose = _pose(w)
+        cam, _ = w.camera.pose()
+        assert cam[0] - w.base_xy()[0] == pytest.approx(0.054, abs=0.005)
+        assert w.person_distance(0) - pose.distance == pytest.approx(0.054, abs=0.005)
+
+
+def test_each_track_gets_the_pose_of_the_person_it_covers(world, standing_recording):
+    world.move_prop(0, -30.0, 0.0)
+    world.reset([PersonSpec(standing_recording, 2.5, -0.3), PersonSpec(standing_recording, 3.0, 0.3)])
+    world.step()
+    frame = world.camera.read()
+    det = world.detector.detect(frame)
+    tracks = [Track(11 + k, box, 0.9) for k, box in enumerate(det.xyxy[::-1])]   # any order, any ids
+    poses = world.pose_estimator.estimate(frame, tracks)
+    for track, pose in zip(tracks, poses):
+        i = world.person_for_box(track.xyxy)
+        assert pose.track_id == track.track_id
+        assert np.median(np.linalg.norm(pose.keypoints[:17, :2] - world.observation(i).uv[:17], axis=1)) < 10.0
+        assert pose.distance == pytest.approx(world.observation(i).distance, rel=0.1)
+    assert set(vars(world.pose_estimator)) == {"_world", "noise", "mode", "rng", "_prev"}   # no side channel
 
 
 def test_face_angles_follow_the_head(world, standing_recording):

@@ -163,16 +163,52 @@ def test_missing_gl_backend_gives_a_clear_error(monkeypatch, standing_recording)
             w.camera.read()
 
 
-def test_phone_call_puts_a_phone_in_the_dominant_hand(world, recording_factory):
-    rec = recording_factory(n=10, label="phone_call")
-    world.reset([PersonSpec(rec, 2.0, 0.0)])
+def _phone_in_hand(world) -> int | None:
+    """Which hand (0 left, 1 right) holds person 0's phone after one step, None when it is parked."""
     world.step()
     phone = world.data.xpos[world.model.body("p0/phone").id]
-    palm = world.keypoints_3d(0)[[112, 121]].mean(0)  # right wrist and middle-finger base
-    assert np.linalg.norm(phone - palm) < 0.05
-    world.reset([PersonSpec(rec, 2.0, 0.0, hand_prop="none")])
+    if phone[2] < -1.0:  # parked below the floor
+        return None
+    kp = world.keypoints_3d(0)
+    palms = [kp[[91, 100]].mean(0), kp[[112, 121]].mean(0)]   # wrist and middle-finger base of each hand
+    hand = int(np.argmin([np.linalg.norm(phone - p) for p in palms]))
+    assert np.linalg.norm(phone - palms[hand]) < 0.05
+    return hand
+
+
+def test_the_hand_prop_comes_from_the_recording_never_from_its_label(world, recording_factory):
+    from dataclasses import replace
+
+    from sim.motion.gestures import perform
+    from sim.motion.participants import make_pool
+
+    call = perform(make_pool("live", 1)[0], "phone_call", 0, lead_in_s=0.2)
+    assert call.meta["prop"] == "phone"
+    held = 0 if call.meta["side"] == "left" else 1
+    world.reset([PersonSpec(replace(call, label="wave"), 2.0, 0.0)])
+    assert _phone_in_hand(world) == held                          # relabelled, it still holds its phone
+    idle = recording_factory(n=10, label="idle")
+    idle.meta.update(prop="phone", side="left")
+    world.reset([PersonSpec(idle, 2.0, 0.0)])
+    assert _phone_in_hand(world) == 0                             # declared by the recording, in its hand
+    world.reset([PersonSpec(recording_factory(n=10, label="phone_call"), 2.0, 0.0)])
+    assert _phone_in_hand(world) is None                          # a label alone shows nothing
+    world.reset([PersonSpec(idle, 2.0, 0.0, hand_prop="none")])
+    assert _phone_in_hand(world) is None                          # overrides
+    world.reset([PersonSpec(recording_factory(n=10), 2.0, 0.0, hand_prop="phone")])
+    assert _phone_in_hand(world) == 1
+
+
+def test_person_for_box_names_the_person_a_box_covers(world, standing_recording):
+    world.reset([PersonSpec(standing_recording, 2.5, -0.3), PersonSpec(standing_recording, 3.0, 0.3)])
     world.step()
-    assert world.data.xpos[world.model.body("p0/phone").id][2] < -1.0  # parked below the floor
+    det = world.detector.detect(world.camera.read())
+    assert len(det) == 2
+    found = {world.person_for_box(box) for box in det.xyxy}
+    assert found == {0, 1}
+    left = min(det.xyxy, key=lambda b: b[0])
+    assert world.person_for_box(left) == 1                         # bearing +0.3 is to the robot's left
+    assert world.person_for_box(np.array([0, 0, 5, 5], np.float32)) is None
 
 
 def test_depth_frame_measures_the_distance_to_the_person(standing_recording):

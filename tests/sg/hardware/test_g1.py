@@ -79,6 +79,16 @@ def test_approach_walks_within_limits_and_stops_at_the_social_distance(robot):
     assert robot.link.calls[-1][0] == "stop_move"
 
 
+def test_state_reports_the_link_odometry_when_it_has_one():
+    class OdometryLink(DryRunLink):
+        def odometry(self):
+            return (1.5, -0.25, 0.4, 0.2)
+
+    with G1Robot(OdometryLink(), clock=lambda: 0.0) as r:
+        s = r.state()
+        assert s.base_xy == (1.5, -0.25) and s.base_yaw == 0.4 and s.base_speed == 0.2
+
+
 def test_approach_turns_toward_a_person_off_centre(robot):
     scene = Scene(robot, distance=3.0, cx=500.0)  # right of the image centre: turn right (negative yaw rate)
     robot.execute(Command(Behavior.APPROACH, 0.0, track_id=1, target_distance=3.0))
