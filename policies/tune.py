@@ -311,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "SocioGesture/GreeterParams-v0 over recorded perception traces, report the behaviour-success / "
                     "safety front, and save the best safe parameters for `python -m scenarios.greeter --policy FILE`.")
     p.add_argument("--traces", nargs="+", default=["data/traces/lab.npz", "data/traces/adapt.npz"], metavar="NPZ",
-                   help="sg-traces/1 files, one per pool (record with `python -m scenarios.env.traces`); "
+                   help="sg-traces/2 files, one per pool (record with `python -m scenarios.env.traces`); "
                         "default: data/traces/lab.npz data/traces/adapt.npz")
     p.add_argument("--out", default="policies/params/tuned.json",
                    help="where to save the best safe ConservativeParams JSON (default policies/params/tuned.json)")

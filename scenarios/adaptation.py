@@ -217,28 +217,38 @@ def _init_session_worker(base: str, sensing: str, store_dir: str, context_s: flo
                    version=str(recognizer.version), context_s=context_s, merge_gap_s=merge_gap_s)
 
 
+class HoldPosition:
+    """The deployment sessions' policy: the robot never acts, so the whole session stays in view."""
+
+    def decide(self, obs, now: float) -> None:
+        """Never a command."""
+        return None
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+
 def _run_session(session: Session) -> dict:
-    """Replay one session through camera -> perception -> miner (the robot holds position)."""
+    """Replay one session through the robot's loop: camera -> perception -> miner (the robot holds position)."""
+    from sg.loop import GreeterLoop
     from sim.motion.participants import make_pool
     from sim.world import PersonSpec
 
-    loop, store = _WORKER["loop"], _WORKER["store"]
+    closed, store = _WORKER["loop"], _WORKER["store"]
     person = make_pool("adapt")[session.participant]
     rec, _ = session_recording(person, session.gestures, session.take, sustain_s=session.sustain_s)
     t0 = time.perf_counter()
-    world, stack = loop.world, loop.stack
+    world = closed.world
     world.reset([PersonSpec(recording=rec, distance=session.distance_m, bearing=0.0, facing=0.0)], seed=session.seed)
-    stack.reset()
     miner = SegmentMiner(store, pre_roll_s=_WORKER["context_s"], post_roll_s=_WORKER["context_s"],
                          merge_gap_s=_WORKER["merge_gap_s"], model_version=_WORKER["version"],
                          session=session.session_id)
-    frames = int(round(rec.duration * float(getattr(getattr(world, "config", None), "fps", 30.0))))
+    loop = GreeterLoop(closed.loop.camera, closed.stack, HoldPosition(), closed.loop.robot, miner=miner,
+                       clock=lambda: float(world.t))
+    loop.reset(float(world.t))
+    frames = int(round(rec.duration * float(world.config.fps)))
     for _ in range(frames):
-        frame = world.camera.read()
-        miner.add_frame(frame)
-        out = stack.step(frame)
-        for window, prediction in zip(out.windows, out.predictions):
-            miner.observe(window, prediction)
+        loop.step()
         world.step()
     miner.close()
     st = miner.stats

@@ -1,10 +1,12 @@
 """``python -m scenarios.latency --people 1 3``: per-module latency per frame (P3, paper Table 3).
 
 For each people count, live-pool participants stand in front of the simulated G1 (spread
-across the camera's view) and perform gestures while the closed loop runs for ``--frames``
-frames after a warm-up. Each frame is timed per module: head-camera render, detection,
-tracking, pose, skeleton construction + gesture model, controller. The controller's commands
-are decided (and timed) but not executed, so that every participant stays in view.
+across the camera's view) and perform gestures while the robot's loop (``sg.loop.GreeterLoop``,
+wired by ``scenarios.trial.make_closed_loop``) runs for ``--frames`` frames after a warm-up.
+Each frame is timed per module: head-camera render (around ``camera.read()``), detection,
+tracking, pose, skeleton construction + gesture model (the stack's timings), controller (the
+loop's robot observe + policy + robot tick). The policy's commands are decided (and timed) but
+dropped, so the robot holds its position and every participant stays in view.
 
 The recognizer classifies every ``stride`` (8) frames; its per-frame median is therefore the
 cost of a frame without classification, and the table adds a row over classification frames.
@@ -22,8 +24,8 @@ import numpy as np
 from scenarios.greeter import DEFAULT_CHECKPOINT, ProtocolError, machine_description, trial_seed
 from scenarios.report import RunFolder, atomic_write_json
 from sg.io import atomic_write_text
-from scenarios.trial import CheckpointMissing, load_recognizer, make_closed_loop
-from sg.control import make_observation
+from scenarios.trial import CheckpointMissing, ClosedLoop, load_recognizer, make_closed_loop
+from sg.types import Command
 
 # Paper Table 3 (NVIDIA Jetson Thor, TensorRT FP16 for detection and pose), milliseconds.
 PAPER_TABLE3_MS = {"render": None, "detection": 5.0, "tracking": 1.0, "pose": 8.0, "recognition": 11.0, "controller": None}
@@ -54,28 +56,65 @@ def scene_people(n: int, frames: int, fps: float = 30.0):
     return people
 
 
-def measure(loop, n_people: int, frames: int, warmup: int, seed: int) -> dict[str, np.ndarray]:
-    """Per-frame module times (seconds) over ``frames`` frames after ``warmup``; plus people in view."""
-    world, stack, policy = loop.world, loop.stack, loop.policy
+class TimedCamera:
+    """A camera that times each read: the head-camera render, in simulation."""
+
+    def __init__(self, camera):
+        self.camera = camera
+        self.read_s = float("nan")
+
+    def read(self):
+        """The wrapped camera's frame; ``read_s`` is how long it took."""
+        t0 = time.perf_counter()
+        try:
+            return self.camera.read()
+        finally:
+            self.read_s = time.perf_counter() - t0
+
+    def close(self) -> None:
+        """Close the wrapped camera."""
+        self.camera.close()
+
+
+class DecideOnly:
+    """A policy that decides as ``policy`` does and sends nothing: the robot holds its position."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def decide(self, obs, now: float) -> Command | None:
+        """Run the wrapped policy's decision (its cost is the measurement) and drop the command."""
+        self.policy.decide(obs, now)
+        return None
+
+    def reset(self) -> None:
+        """Reset the wrapped policy."""
+        self.policy.reset()
+
+
+def make_latency_loop(recognizer, sensing: str = "rendered", seed: int = 0) -> ClosedLoop:
+    """The closed loop with a timed camera and a policy whose commands are dropped."""
+    closed = make_closed_loop(recognizer, sensing=sensing, world_seed=seed, camera_wrapper=TimedCamera)
+    closed.loop.policy = DecideOnly(closed.loop.policy)
+    return closed
+
+
+def measure(closed: ClosedLoop, n_people: int, frames: int, warmup: int, seed: int) -> dict[str, np.ndarray]:
+    """Per-frame module times (seconds) over ``frames`` loop steps after ``warmup``; plus people in view."""
+    world, loop = closed.world, closed.loop
     world.reset(scene_people(n_people, frames + warmup, float(world.config.fps)), seed=trial_seed(seed, n_people))
-    stack.reset()
-    policy.reset()
+    loop.reset(float(world.t))
     rows: dict[str, list[float]] = {m: [] for m in (*MODULES, "classified", "tracks")}
     for k in range(warmup + frames):
-        t0 = time.perf_counter()
-        frame = world.camera.read()
-        t_render = time.perf_counter() - t0
-        output = stack.step(frame)
-        t1 = time.perf_counter()
-        policy.decide(make_observation(output, world.robot.state()), float(world.t))
-        t_ctrl = time.perf_counter() - t1
+        step = loop.step()
         world.step()
         if k < warmup:
             continue
-        rows["render"].append(t_render)
+        output = step.output
+        rows["render"].append(loop.camera.read_s)
         for m in ("detection", "tracking", "pose", "recognition"):
             rows[m].append(float(output.timings.get(m, np.nan)))
-        rows["controller"].append(t_ctrl)
+        rows["controller"].append(step.controller_s)
         rows["classified"].append(float(len(output.predictions) > 0))
         rows["tracks"].append(float(len(output.tracks)))
     out = {k: np.asarray(v) for k, v in rows.items()}
@@ -153,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     try:
         recognizer = load_recognizer(args.checkpoint, args.backend)
-        loop = make_closed_loop(recognizer, sensing=args.sensing, world_seed=args.seed)
+        loop = make_latency_loop(recognizer, args.sensing, args.seed)
     except (CheckpointMissing, ProtocolError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

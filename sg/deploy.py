@@ -1,10 +1,11 @@
 """``python -m sg.deploy``: SocioGesture on the robot (real camera, ONNX models, policy, G1, segment miner).
 
-The same perception stack, recognizer, policy and segment miner as the harness; only the
-edges differ: frames from OpenCV/RealSense, YOLO11n + RTMW on ONNX Runtime, and the G1 over
-unitree_sdk2 (or ``--dry-run``, which logs every robot command and sends none). The policy is
-named by dotted path (``--policy policies.conservative:ConservativePolicy``) and resolved at run
-time, so ``sg`` never imports ``policies``.
+The same per-frame loop (``sg.loop.GreeterLoop``), perception stack, recognizer, policy and
+segment miner as the harness; only the edges differ: frames from OpenCV/RealSense, YOLO11n +
+RTMW on ONNX Runtime, and the G1 over unitree_sdk2 (or ``--dry-run``, which logs every robot
+command and sends none). The policy is named by dotted path (``--policy
+policies.conservative:ConservativePolicy``) and resolved at run time, so ``sg`` never imports
+``policies``.
 
 A run writes ``<out>/deploy-<UTC time>/``: ``config.json`` (resolved settings), ``commands.csv``
 (one row per executed command), ``frames.csv`` (per-frame module latencies), ``summary.json``,
@@ -35,7 +36,8 @@ from typing import Sequence
 import numpy as np
 
 from sg.io import atomic_write_text
-from sg.types import Behavior, Command
+from sg.loop import GreeterLoop, LoopStep
+from sg.types import Command
 
 log = logging.getLogger("sg.deploy")
 
@@ -210,9 +212,49 @@ class DeployResult:
     summary: dict = field(default_factory=dict)
 
 
+class FrameClock:
+    """The time of the latest step of the loop: a replayed video's clock, and when the miner flushes."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def on_step(self, step: LoopStep) -> None:
+        """Follow the loop."""
+        self.t = step.t
+
+
+class RunLog:
+    """The run folder's per-frame bookkeeping, watching the loop: frames.csv rows, commands.csv, progress."""
+
+    def __init__(self, path: Path, bar):
+        self.path = path
+        self.bar = bar
+        self.frames: list[dict] = []
+        self.commands: list[Command] = []
+
+    def on_step(self, step: LoopStep) -> None:
+        """One row per frame read; commands.csv is rewritten at every command, so a crash keeps them."""
+        if step.frame is None:
+            log.warning("t=%.2f camera: no frame in time (dropped)", step.t)
+        else:
+            out = step.output
+            self.frames.append({"index": step.frame.index, "t": step.t, "tracks": len(out.tracks),
+                                "predictions": len(out.predictions),
+                                **{k: out.timings.get(k, 0.0) for k in FRAME_COLUMNS[4:9]},
+                                "controller": step.controller_s, "total": out.timings.get("total", 0.0) + step.controller_s})
+            self.bar.update(1)
+        command = step.command
+        if command is not None:
+            self.commands.append(command)
+            log.info("t=%.2f %s track=%s %s", command.t, command.behavior.value, command.track_id, command.reason)
+            _write_commands(self.path, self.commands)
+
+
 def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
-    """Open everything, run the perception-control loop until stopped, write the run folder."""
-    from sg.control import make_observation
+    """Open everything, run ``sg.loop.GreeterLoop`` until stopped, write the run folder."""
     from sg.hardware.onnx_detector import OnnxDetector, OnnxDetectorConfig
     from sg.hardware.onnx_pose import OnnxPoseConfig, OnnxPoseEstimator
     from sg.perception.stack import PerceptionConfig, PerceptionStack
@@ -229,8 +271,9 @@ def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
     pose = OnnxPoseEstimator(OnnxPoseConfig(model_path=config.pose_model, providers=config.providers, threads=config.threads))
     hfov = 2.0 * math.atan(math.tan(0.5 * pose.config.fovy_rad) * config.width / config.height)
     stack = PerceptionStack(detector, BotSortTracker(), pose, recognizer, PerceptionConfig(hfov_rad=hfov))
-    latest_t = [0.0]
-    clock = (lambda: latest_t[0]) if config.replay else time.monotonic
+    # A replayed video runs on its own clock, so the run is the same whatever the machine's speed.
+    frame_clock = FrameClock()
+    clock = frame_clock if config.replay else time.monotonic
     camera = make_camera(config)
     try:
         robot = make_robot(config, clock)
@@ -252,67 +295,41 @@ def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
 
         store = SegmentStore(path / "segments")
         miner = SegmentMiner(store, model_version=str(recognizer.version), session=path.name)
+    run_log = RunLog(path, _progress(progress))
+    # On hardware the G1Robot's own thread ticks it on the wall clock (it stops the base even if this
+    # loop hangs); a replay ticks it from the loop, on the video's clock.
+    loop = GreeterLoop(camera, stack, policy, robot, miner=miner, observers=[frame_clock, run_log], clock=clock,
+                       tick_robot=config.replay)
     if not config.replay:
-        robot.start()  # control + watchdog thread on the wall clock: it stops the base even if this loop hangs
+        robot.start()
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-    frames: list[dict] = []
-    last_action_t = -math.inf
     t_start = time.monotonic()
-    bar = _progress(progress)
     try:
-        while True:
-            if config.max_frames and result.frames >= config.max_frames:
-                break
+        while not (config.max_frames and loop.frames >= config.max_frames):
             if config.duration_s and time.monotonic() - t_start >= config.duration_s:
                 break
             try:
-                frame = camera.read()
-            except TimeoutError as exc:
-                result.dropped += 1
-                log.warning("%s", exc)
-                continue
-            except EOFError:
+                loop.step()
+            except StopIteration:  # the end of a video
                 break
-            latest_t[0] = frame.t
-            out = stack.step(frame)
-            c0 = time.perf_counter()
-            robot.observe(frame.t, out.people, bool(out.predictions))
-            if miner is not None:
-                miner.add_frame(frame)
-                for window, prediction in zip(out.windows, out.predictions):
-                    miner.observe(window, prediction)
-            command = policy.decide(make_observation(out, robot.state(), last_action_t), frame.t)
-            if command is not None and command.behavior is not Behavior.NONE:
-                robot.execute(command)
-                last_action_t = command.t
-                result.commands.append(command)
-                log.info("t=%.2f %s track=%s %s", command.t, command.behavior.value, command.track_id, command.reason)
-                _write_commands(path, result.commands)
-            if config.replay:
-                robot.tick(frame.t)
-            controller = time.perf_counter() - c0
-            frames.append({"index": frame.index, "t": frame.t, "tracks": len(out.tracks), "predictions": len(out.predictions),
-                           **{k: out.timings.get(k, 0.0) for k in FRAME_COLUMNS[4:9]}, "controller": controller,
-                           "total": out.timings.get("total", 0.0) + controller})
-            result.frames += 1
-            bar.update(1)
     except KeyboardInterrupt:
         log.info("interrupted: stopping the robot")
     finally:
         signal.signal(signal.SIGTERM, previous)
-        bar.close()
+        run_log.bar.close()
         robot.close()  # StopMove first, whatever happened
         camera.close()
         segments = 0
         if miner is not None:
-            miner.flush(latest_t[0])
+            miner.flush(frame_clock.t)
             segments = len(miner.records)
             miner.close()
             store.close()
         wall = time.monotonic() - t_start
-        atomic_write_text(path / "frames.csv", _csv_text(FRAME_COLUMNS, frames))
+        result.frames, result.dropped, result.commands = loop.frames, loop.dropped, run_log.commands
+        atomic_write_text(path / "frames.csv", _csv_text(FRAME_COLUMNS, run_log.frames))
         _write_commands(path, result.commands)
-        result.summary = _summary(path, config, frames, result, robot, segments, wall)
+        result.summary = _summary(path, config, run_log.frames, result, robot, segments, wall)
         atomic_write_text(path / "summary.json", json.dumps(result.summary, indent=2, sort_keys=True) + "\n")
         atomic_write_text(path / "report.md", format_report(result.summary))
     return result

@@ -6,14 +6,18 @@ and finished, or a timeout passes) drawn with ``np_random`` from the backend's p
 with ``reset(options={"trials": [i, ...]})``. Two speeds:
 
 - ``mode="fast"`` replays perception traces recorded from full-mode runs (``traces=PATH`` of
-  ``python -m scenarios.env.traces``) and simulates the robot with a kinematic model;
+  ``python -m scenarios.env.traces``) to the G1 backend over the simulated link;
 - ``mode="full"`` runs the MuJoCo world and the rendered perception stack (``full=FullModeConfig``).
 
-``Greeter-v0``: each step the agent picks one ``sg.types.Behavior`` (index into ``BEHAVIORS``)
-toward the focused person, then ``decision_every`` camera frames pass. ``GreeterParams-v0``: a
-one-step bandit; the action is the conservative controller's parameters (see ``PARAMS``), which
-run the whole session. The reward (``RewardConfig``) scores each trial's first behaviour by the
-greeter map, with safety dominant. ``info["record"]`` holds a trial's P5 record when it ends.
+Both run the robot's loop, ``sg.loop.GreeterLoop``, one pass per camera frame, as the robot does.
+
+``Greeter-v0``: each step the agent picks one ``sg.types.Behavior`` (index into ``BEHAVIORS``),
+the loop's policy sends it toward the focused person at the next frame, then ``decision_every``
+camera frames pass (the first observation, at ``reset``, is from before the first frame).
+``GreeterParams-v0``: a one-step bandit; the action is the conservative controller's parameters
+(see ``PARAMS``), which run the whole session. The reward (``RewardConfig``) scores each trial's
+first behaviour by the greeter map, with safety dominant. ``info["record"]`` holds a trial's P5
+record when it ends.
 """
 
 from __future__ import annotations
@@ -26,17 +30,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from scenarios.env.kinematic_robot import KinematicRobotConfig
 from scenarios.env.observation import BEHAVIORS, encode, observation_space
 from scenarios.env.render import draw_camera_overlay, draw_panel
 from scenarios.env.replay import TraceReplay
 from scenarios.env.reward import RewardConfig
-from scenarios.env.session import Session, run_policy_trials
+from scenarios.env.session import AgentPolicy, Session, run_policy_trials
 from scenarios.env.traces import TraceSet
 from scenarios.metrics import summarize
 from scenarios.trial import TrialConfig
-from sg.robot import SOCIAL_DISTANCE_M
-from sg.types import Behavior, Command
 
 RENDER_FPS = 30
 
@@ -52,13 +53,13 @@ def _plain(value):
     return value
 
 
-def _make_backend(mode: str, traces, full, robot: KinematicRobotConfig, recognizer):
+def _make_backend(mode: str, traces, full, recognizer):
     if mode == "fast":
         if traces is None:
             raise ValueError("mode='fast' needs traces=PATH (record them with "
                              "`python -m scenarios.env.traces --pool lab --out data/traces/lab.npz`)")
         trace_set = traces if isinstance(traces, TraceSet) else TraceSet.load(Path(traces))
-        return TraceReplay(trace_set, robot)
+        return TraceReplay(trace_set)
     if mode == "full":
         from scenarios.env.live import FullModeConfig, LiveWorld
 
@@ -72,8 +73,8 @@ class _SessionEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 1,
-                 reward: RewardConfig = RewardConfig(), robot: KinematicRobotConfig = KinematicRobotConfig(),
-                 timing: TrialConfig = TrialConfig(), render_mode: str | None = None, recognizer=None):
+                 reward: RewardConfig = RewardConfig(), timing: TrialConfig = TrialConfig(),
+                 render_mode: str | None = None, recognizer=None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if int(trials_per_episode) < 1:
@@ -81,7 +82,7 @@ class _SessionEnv(gym.Env):
         self.mode = mode
         self.render_mode = render_mode
         self.trials_per_episode = int(trials_per_episode)
-        self.backend = _make_backend(mode, traces, full, robot, recognizer)
+        self.backend = _make_backend(mode, traces, full, recognizer)
         self.session = Session(self.backend, reward, timing)
         self.classes = tuple(self.backend.classes)
         self._queue: list[int] = []
@@ -106,7 +107,7 @@ class _SessionEnv(gym.Env):
         if self.render_mode != "rgb_array":
             return None
         session = self.session
-        image = self.backend.camera_image()
+        image = session.camera_image()
         if image is None:
             return draw_panel(session, self.classes)
         return draw_camera_overlay(image, session, self.classes)
@@ -123,12 +124,12 @@ class GreeterEnv(_SessionEnv):
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 1,
                  decision_every: int = 8, reward: RewardConfig = RewardConfig(),
-                 robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialConfig = TrialConfig(),
-                 render_mode: str | None = None, recognizer=None):
-        super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode, recognizer)
+                 timing: TrialConfig = TrialConfig(), render_mode: str | None = None, recognizer=None):
+        super().__init__(mode, traces, full, trials_per_episode, reward, timing, render_mode, recognizer)
         if int(decision_every) < 1:
             raise ValueError(f"decision_every must be >= 1 frame, got {decision_every}")
         self.decision_every = int(decision_every)
+        self.agent = AgentPolicy()
         self.observation_space = observation_space(len(self.classes))
         self.action_space = spaces.Discrete(len(BEHAVIORS))
 
@@ -137,20 +138,15 @@ class GreeterEnv(_SessionEnv):
         super().reset(seed=seed)
         self._queue = self._episode_trials(options)
         self._trial_rng = np.random.default_rng(self.np_random.integers(2**63))
-        self.session.begin(self._queue.pop(0), self._trial_rng)
+        self.session.begin(self._queue.pop(0), self._trial_rng, self.agent)
         return self._obs(), self._info(None)
 
     def step(self, action):
-        """Execute one behaviour, then let ``decision_every`` frames pass."""
+        """Send one behaviour at the next frame, then let ``decision_every`` frames pass."""
         assert self.session.trial is not None, "call reset() before step()"
-        behavior = BEHAVIORS[int(action)]
         session = self.session
+        self.agent.choose(BEHAVIORS[int(action)])
         reward = 0.0
-        if behavior is not Behavior.NONE:
-            p = session.target_person()
-            reward += session.command(Command(
-                behavior, session.t, p.track_id if p else None, p.distance if p else math.nan,
-                stop_at=SOCIAL_DISTANCE_M, reason="agent"))
         for _ in range(self.decision_every):
             if session.trial.ended:
                 break
@@ -160,14 +156,14 @@ class GreeterEnv(_SessionEnv):
         if session.trial.ended:
             record = session.record()
             if self._queue and not (session.trial.violations and session.reward.terminate_on_violation):
-                session.begin(self._queue.pop(0), self._trial_rng)
+                session.begin(self._queue.pop(0), self._trial_rng, self.agent)
             else:
                 terminated = True
         return self._obs(), float(reward), terminated, False, self._info(record)
 
     def _obs(self) -> dict[str, np.ndarray]:
         s = self.session
-        return encode(s.target_person(), self.backend.robot_state(), s.t, s.trial.last_action_t, len(self.classes))
+        return encode(s.target_person(), s.robot_state(), s.t, s.loop.last_action_t, len(self.classes))
 
     def _info(self, record) -> dict[str, Any]:
         tr = self.session.trial
@@ -233,13 +229,9 @@ class GreeterParamsEnv(_SessionEnv):
     """Controller-parameter control: one step runs the conservative policy over the session."""
 
     def __init__(self, mode: str = "fast", traces=None, full=None, trials_per_episode: int = 10,
-                 decide_every: int = 1, reward: RewardConfig = RewardConfig(),
-                 robot: KinematicRobotConfig = KinematicRobotConfig(), timing: TrialConfig = TrialConfig(),
+                 reward: RewardConfig = RewardConfig(), timing: TrialConfig = TrialConfig(),
                  render_mode: str | None = None, recognizer=None):
-        super().__init__(mode, traces, full, trials_per_episode, reward, robot, timing, render_mode, recognizer)
-        if int(decide_every) < 1:
-            raise ValueError(f"decide_every must be >= 1 frame, got {decide_every}")
-        self.decide_every = int(decide_every)
+        super().__init__(mode, traces, full, trials_per_episode, reward, timing, render_mode, recognizer)
         self.action_space = spaces.Box(0.0, 1.0, shape=(len(PARAMS) + len(self.classes),), dtype=np.float32)
         # A bandit: the session's trials are hidden from the agent, so there is no context.
         self.observation_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
@@ -267,8 +259,7 @@ class GreeterParamsEnv(_SessionEnv):
         assert self._queue and not self._done, "call reset() before step()"
         params, face = params_from_action(action, self.classes)
         self.backend.set_face_hysteresis(*face)
-        total, records = run_policy_trials(self.session, ConservativePolicy(params), self._queue,
-                                           self._trial_rng, self.decide_every)
+        total, records = run_policy_trials(self.session, ConservativePolicy(params), self._queue, self._trial_rng)
         self._done = True
         summary = summarize(records)
         overall = summary["groups"]["overall"]

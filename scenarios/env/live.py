@@ -1,9 +1,9 @@
-"""Full mode: the MuJoCo world, the rendered perception stack and SimRobot, one frame per tick.
+"""Full mode: the MuJoCo world, the rendered perception stack and the world's G1, one frame per tick.
 
 The trials are those of ``scenarios.greeter`` for the same pool, takes and seed (participants x
 gestures x takes of ``live_pool_specs``, placed by ``scenarios.trial.placement``), and the
-world and stack are wired by ``scenarios.trial.make_closed_loop``, so a full-mode episode is
-the protocol's trial with the environment's agent in the controller's place.
+world, stack and robot are wired by ``scenarios.trial.make_closed_loop``, so a full-mode episode
+is the protocol's trial with the environment's policy in the loop.
 """
 
 from __future__ import annotations
@@ -13,8 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from scenarios.env.session import TrialInfo
-from sg.control import PersonState
-from sg.types import ALL_CLASSES, Command, Prediction, RobotState
+from sg.types import ALL_CLASSES
 
 DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
 
@@ -44,7 +43,9 @@ class FullModeConfig:
 
 
 class LiveWorld:
-    """A session Backend over the MuJoCo world and the perception stack."""
+    """A session Backend over the MuJoCo world: its head camera, the perception stack, the world's G1."""
+
+    images = True
 
     def __init__(self, config: FullModeConfig = FullModeConfig(), recognizer=None):
         from scenarios.greeter import GreeterConfig, live_pool_specs
@@ -58,18 +59,24 @@ class LiveWorld:
             seed=config.seed, pool=config.pool, sensing=config.sensing))
         self._trial_config = TrialConfig()
         self.recognizer = recognizer if recognizer is not None else load_recognizer(config.checkpoint)
-        self.loop = make_closed_loop(self.recognizer, sensing=config.sensing, world_seed=config.seed)
-        self.world, self.stack = self.loop.world, self.loop.stack
+        self._closed_loop = make_closed_loop(self.recognizer, sensing=config.sensing, world_seed=config.seed)
+        self.world = self._closed_loop.world
+        self.camera = self._closed_loop.loop.camera
+        self.perception = self._closed_loop.stack
+        self.robot = self._closed_loop.loop.robot
         self.classes = tuple(self.recognizer.classes)
         self.fps = float(self.world.config.fps)
         self.window = int(self.recognizer.window)
+        self.stride = int(self.recognizer.stride)
         self.num_trials = len(self._specs)
         self.sensing = config.sensing
         self.image_size = (self.world.config.width, self.world.config.height)
-        self._frame = None
-        self._output = None
-        self._spec = None
         self._closed = False
+
+    @property
+    def t(self) -> float:
+        """The trial clock: the world's (0 at each trial's start)."""
+        return float(self.world.t)
 
     def spec(self, index: int):
         """The scenarios.trial TrialSpec of trial ``index``."""
@@ -79,70 +86,46 @@ class LiveWorld:
         """Rebuild the stack with other face-presence thresholds (from the next trial on)."""
         from sg.perception.stack import PerceptionStack
 
-        s = self.stack
+        s = self.perception
         face = replace(s.config.face, on_threshold=float(on), off_threshold=float(off))
-        self.stack = PerceptionStack(s.detector, s.tracker, s.pose_estimator, s.recognizer,
-                                     replace(s.config, face=face))
+        self.perception = PerceptionStack(s.detector, s.tracker, s.pose_estimator, s.recognizer,
+                                          replace(s.config, face=face))
 
     def begin(self, index: int, rng: np.random.Generator) -> TrialInfo:
-        """Place trial ``index``'s participant as scenarios.greeter does (``rng`` unused: trials are seeded)."""
+        """Place trial ``index``'s participant as scenarios.trial does (``rng`` unused: trials are seeded)."""
         del rng  # Each trial carries its own seed, as in scenarios.greeter.
-        from scenarios.trial import placement, stroke_span
+        from scenarios.trial import gesture_end, gesture_onset, placement, stroke_span
         from sim.world import PersonSpec
 
         if not 0 <= index < self.num_trials:
             raise IndexError(f"trial {index} out of range: the pool has {self.num_trials} trials")
-        spec = self._spec = self._specs[index]
+        spec = self._specs[index]
         distance = placement(spec, self._trial_config)
         self.world.reset([PersonSpec(recording=spec.recording, distance=distance, bearing=spec.bearing,
                                      facing=spec.facing)], seed=spec.seed)
-        self.stack.reset()
-        self._sense()
-        stroke = stroke_span(spec.recording)
+        rec = spec.recording
         return TrialInfo(index=index, gesture=spec.gesture, participant=spec.participant, take=spec.take,
-                         facing=spec.facing, distance0=distance, stroke=stroke,
-                         duration=float(spec.recording.duration))
-
-    def _sense(self) -> None:
-        self._frame = self.world.camera.read()
-        self._output = self.stack.step(self._frame)
-
-    def perceive(self) -> tuple[tuple[PersonState, ...], int | None, list[Prediction]]:
-        """The stack's people, target and this frame's predictions."""
-        out = self._output
-        return tuple(out.people), out.target, list(out.predictions)
-
-    def output(self):
-        """The stack's PerceptionOutput of the current frame."""
-        return self._output
-
-    def execute(self, command: Command) -> None:
-        """Send a command to SimRobot."""
-        self.world.robot.execute(command)
-
-    def robot_state(self) -> RobotState:
-        """SimRobot's state."""
-        return self.world.robot.state()
+                         facing=spec.facing, distance0=distance, stroke=stroke_span(rec), onset=gesture_onset(rec),
+                         end=gesture_end(rec), duration=float(rec.duration))
 
     def advance(self) -> None:
-        """One camera frame of the world, then perception of the new frame."""
+        """One camera frame of the world."""
         self.world.step()
-        self._sense()
 
-    def true_distance(self) -> float:
-        """Robot base to the participant, metres."""
-        return float(self.world.person_distance(0))
+    def person_distance(self, i: int) -> float:
+        """Scorer only: the robot's pelvis to person ``i``, metres."""
+        return float(self.world.person_distance(i))
+
+    def person_for_box(self, xyxy: np.ndarray) -> int | None:
+        """Scorer only: the person an image box covers now."""
+        return self.world.person_for_box(xyxy)
 
     def contacts(self) -> int:
         """Robot-avatar contacts so far in this trial."""
         return int(self.world.contacts())
 
-    def camera_image(self) -> np.ndarray | None:
-        """The head camera's current image (a copy)."""
-        return None if self._frame is None else self._frame.rgb.copy()
-
     def close(self) -> None:
         """Release the world's renderer; idempotent."""
         if not self._closed:
             self._closed = True
-            self.loop.close()
+            self._closed_loop.close()

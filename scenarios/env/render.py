@@ -25,7 +25,7 @@ def _shade(img: np.ndarray, x0: int, y0: int, x1: int, y1: int, alpha: float = 0
 
 def _status_lines(session) -> list[tuple[str, tuple[int, int, int]]]:
     tr = session.trial
-    robot = session.backend.robot_state()
+    robot = session.robot_state()
     person = session.target_person()
     lines = [
         (f"t {session.t:5.2f} s  trial {tr.info.index}  {tr.info.participant}  gesture {tr.info.gesture}"
@@ -77,7 +77,7 @@ def draw_panel(session, classes: tuple[str, ...]) -> np.ndarray:
     _probability_bars(img, session, classes, top=110)
     # Robot-person gap along the approach line, with the social-distance limit.
     y, x0, x1 = h - 30, 40, w - 40
-    d = session.backend.true_distance()
+    d = session.backend.person_distance(0)
     scale = (x1 - x0) / 4.0
     cv2.line(img, (x0, y), (x1, y), _GREY, 1)
     px = int(x0 + min(max(d, 0.0), 4.0) * scale) if math.isfinite(d) else x1

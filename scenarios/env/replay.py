@@ -1,46 +1,87 @@
-"""Fast mode: replay recorded perception traces and simulate the robot with a kinematic model.
+"""Fast mode: recorded perception traces replayed into the robot's loop, with the real G1 backend over the simulated link.
 
-Perception is replayed as it was recorded with a robot that stood still; the robot's own motion
-is simulated, so the ground-truth distance shrinks by the distance the robot has travelled
-toward the person, and the perceived distance by the same proportion (its error is relative). What the replay cannot reproduce: how
-the person would look from closer (the recognizer sees the recorded windows) and a person who
-reacts to the robot. After the recording ends, the last frame is held (no new predictions).
+The loop's edges: a camera that is the replay's clock (one tiny frame per recorded frame), a
+perception that replays what the stack saw of the participant (``TraceReplay.step``), and
+``sg.hardware.g1.G1Robot`` over ``sim.robot.SimLink``, integrated one frame at a time as the
+world does. Perception was recorded with a robot that stood still; the robot's own motion is
+simulated: the participant stands where the recording saw them (the recorded true distance, at
+the bearing of the recorded box), and the replay sees them from the robot's odometry pose. The
+true distance is the distance from there, the perceived distance the recorded estimate scaled
+by the same proportion (its error is relative), and the box moves sideways to the bearing from
+there (out of the camera's field of view, the person is not seen).
+
+What the replay cannot reproduce: how the person would look from closer (the recognizer sees the
+recorded windows, the box keeps its size) and a person who reacts to the robot. After the
+recording ends the last frame is held: the person stays in view, still tracked, and the
+recognizer's last window is repeated at its stride, as it would keep classifying a person who
+stands still.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from scenarios.env.kinematic_robot import KinematicRobot, KinematicRobotConfig
 from scenarios.env.session import TrialInfo
 from scenarios.env.traces import TraceSet
 from sg.control import PersonState
-from sg.types import Command, Prediction, RobotState
+from sg.hardware.g1 import G1Robot
+from sg.perception.stack import PerceptionOutput
+from sg.types import Frame, Prediction, Track
+from sim.robot import SimLink, robot_config
 
 PAPER_FACE_HYSTERESIS = (0.6, 0.4)
+_PIXELS = np.zeros((2, 2, 3), np.uint8)  # fast mode has no images: the frame only carries the clock
+
+
+class TraceCamera:
+    """Fast mode's camera: a frame per replayed frame, on the replay's clock."""
+
+    def __init__(self, replay: "TraceReplay"):
+        self.replay = replay
+
+    def read(self) -> Frame:
+        """The current frame of the replay (its index is the replay's frame)."""
+        return Frame(_PIXELS, self.replay.t, self.replay.i)
+
+    def close(self) -> None:
+        """Nothing to release."""
 
 
 class TraceReplay:
-    """A session Backend over a ``TraceSet``."""
+    """A session Backend over a ``TraceSet``: trace camera, trace perception (``step``), G1 over SimLink."""
 
     sensing = "replay"
+    images = False
 
-    def __init__(self, traces: TraceSet, robot: KinematicRobotConfig = KinematicRobotConfig(),
-                 face_hysteresis: tuple[float, float] = PAPER_FACE_HYSTERESIS):
+    def __init__(self, traces: TraceSet, face_hysteresis: tuple[float, float] = PAPER_FACE_HYSTERESIS):
         self.traces = traces
         self.classes = traces.classes
         self.fps = traces.fps
-        self.window = int(traces.meta.get("window", 16))
+        self.window = int(traces.meta["window"])
+        self.stride = int(traces.meta["stride"])
         self.num_trials = traces.num_trials
         self.image_size = traces.image_size
-        self.robot = KinematicRobot(robot)
         self.face_hysteresis = (float(face_hysteresis[0]), float(face_hysteresis[1]))
-        self._frames: dict[str, np.ndarray] = {}
-        self._i = 0
+        self.camera = TraceCamera(self)
+        self.perception = self
+        self.link = SimLink()
+        self.robot = G1Robot(self.link, robot_config(float(traces.meta["hfov_rad"]), traces.image_size[0]),
+                             clock=lambda: self.t)
+        self._half_fov = 0.5 * float(traces.meta["hfov_rad"])
+        self._focal = 0.5 * traces.image_size[0] / math.tan(self._half_fov)   # pixels, as the G1 backend's
+        self.i = 0
         self._n = 0
+        self._frames: dict[str, np.ndarray] = {}
         self._predictions_of: dict[int, list[Prediction | None]] = {}   # traces are immutable: build once
+        self._held: Prediction | None = None
+
+    @property
+    def t(self) -> float:
+        """The trial clock: the replayed frame's time."""
+        return self.i / self.fps
 
     def set_face_hysteresis(self, on: float, off: float) -> None:
         """Replay face presence with other EMA thresholds (takes effect at the next trial)."""
@@ -49,26 +90,28 @@ class TraceReplay:
         self.face_hysteresis = (float(on), float(off))
 
     def begin(self, index: int, rng: np.random.Generator) -> TrialInfo:
-        """Start replaying trial ``index`` (``rng`` unused: a replay is fixed)."""
+        """Start replaying trial ``index`` with the robot at the start (``rng`` unused: a replay is fixed)."""
         del rng  # The trial is fully recorded.
         if not 0 <= index < self.num_trials:
             raise IndexError(f"trial {index} out of range: the traces hold {self.num_trials} trials")
         tr = self.traces.trials
         self._frames = self.traces.trial_frames(index)
         self._n = int(tr["length"][index])
-        self._i = 0
-        self.robot.reset()
+        self.i = 0
+        self.robot.reset(0.0)
+        self.link.reset(0.0)
         self._face = self._face_presence(self._frames)
         if index not in self._predictions_of:
             self._predictions_of[index] = self._prediction_objects(self._frames)
         self._predictions = self._predictions_of[index]
         self._true = self._frames["true_distance"].tolist()
+        self._held = None
         stroke = tr["stroke"][index]
         return TrialInfo(
             index=int(index), gesture=str(tr["gesture"][index]), participant=str(tr["participant"][index]),
             take=int(tr["take"][index]), facing=float(tr["facing"][index]),
             distance0=float(tr["distance0"][index]), stroke=(float(stroke[0]), float(stroke[1])),
-            duration=self._n / self.fps,
+            onset=float(tr["onset"][index]), end=float(tr["end"][index]), duration=float(tr["duration"][index]),
         )
 
     def _face_presence(self, f: dict[str, np.ndarray]) -> np.ndarray:
@@ -102,63 +145,81 @@ class TraceReplay:
             out[i] = last
         return out
 
-    @property
-    def _row(self) -> int:
-        return min(self._i, self._n - 1)
+    # --- the loop's perception ------------------------------------------------------------------
 
-    @property
-    def _held_s(self) -> float:
-        """How long the last frame has been held: the person stays in view, still tracked."""
-        return max(self._i - (self._n - 1), 0) / self.fps
+    def reset(self) -> None:
+        """Nothing to forget: ``begin`` starts each trial's replay."""
 
-    def perceive(self) -> tuple[tuple[PersonState, ...], int | None, list[Prediction]]:
-        """The target person as recorded, seen from where the robot is now."""
-        f, i = self._frames, self._row
+    def step(self, frame: Frame) -> PerceptionOutput:
+        """What the stack saw of the participant at this frame, seen from where the robot is now."""
+        f, i = self._frames, min(frame.index, self._n - 1)
+        now = float(frame.t)
         if not f["visible"][i]:
-            return (), None, []
-        prediction = self._predictions[i]
-        fresh = (prediction is not None and self._i < self._n
-                 and (i == 0 or self._predictions[i - 1] is not prediction))
+            return PerceptionOutput(now, (), (), (), (), (), None, {})
+        true, bearing = self._seen_from_robot(i)
+        if abs(bearing) >= self._half_fov:
+            return PerceptionOutput(now, (), (), (), (), (), None, {})
+        prediction, fresh = self._prediction(frame.index, i, now)
         confident = int(f["confident"][i])
+        held_s = max(frame.index - (self._n - 1), 0) / self.fps
+        recorded = float(f["distance"][i])
+        xyxy = f["xyxy"][i].copy()
+        xyxy[[0, 2]] += self._column(bearing) - 0.5 * (xyxy[0] + xyxy[2])
         person = PersonState(
             track_id=int(f["track_id"][i]), prediction=prediction,
             confident_label=self.classes[confident] if confident >= 0 else None,
-            face_present=bool(self._face[i]), distance=self._perceived_distance(i),
-            xyxy=f["xyxy"][i].copy(), last_seen=float(f["last_seen"][i]) + self._held_s, face_score=float(f["face_score"][i]),
+            face_present=bool(self._face[i]), distance=recorded * true / self._true[i] if self._true[i] > 0 else recorded,
+            xyxy=xyxy, last_seen=float(f["last_seen"][i]) + held_s, face_score=float(f["face_score"][i]),
         )
-        return (person,), person.track_id, [prediction] if fresh else []
+        track = Track(person.track_id, xyxy, 1.0)
+        return PerceptionOutput(now, (track,), (), (prediction,) if fresh else (), (), (person,), person.track_id, {})
 
-    def _perceived_distance(self, i: int) -> float:
-        """The recorded distance estimate scaled to where the robot is now (its error is relative)."""
-        recorded, true = float(self._frames["distance"][i]), self._true[i]
-        if not (math.isfinite(recorded) and true > 0):
-            return recorded
-        return recorded * (true - self.robot.travelled) / true
+    def _prediction(self, index: int, i: int, now: float) -> tuple[Prediction | None, bool]:
+        """(the latest prediction, whether it was made at this frame)."""
+        recorded = self._predictions[i]
+        if index < self._n:
+            return recorded, recorded is not None and (i == 0 or self._predictions[i - 1] is not recorded)
+        if recorded is None:
+            return None, False
+        last = self._held or recorded
+        if now - last.t >= self.stride / self.fps - 1e-9:
+            self._held = last = dataclasses.replace(last, t=now)
+            return last, True
+        return last, False
 
-    def execute(self, command: Command) -> None:
-        """Send a command to the kinematic robot."""
-        self.robot.execute(command)
+    def _column(self, bearing: float) -> float:
+        """The image column of a bearing (radians, positive to the robot's left)."""
+        return 0.5 * self.image_size[0] - self._focal * math.tan(bearing)
 
-    def robot_state(self) -> RobotState:
-        """The kinematic robot's state."""
-        return self.robot.state()
+    def _seen_from_robot(self, i: int) -> tuple[float, float]:
+        """(true distance, bearing) of the participant of recorded frame ``i`` from the robot's odometry pose."""
+        f = self._frames
+        bearing0 = 0.0
+        if f["visible"][i]:
+            bearing0 = math.atan((0.5 * self.image_size[0] - 0.5 * float(f["xyxy"][i][0] + f["xyxy"][i][2])) / self._focal)
+        px, py = self._true[i] * math.cos(bearing0), self._true[i] * math.sin(bearing0)
+        x, y, yaw, _ = self.link.odometry()
+        return math.hypot(px - x, py - y), math.remainder(math.atan2(py - y, px - x) - yaw, math.tau)
+
+    # --- the world --------------------------------------------------------------------------------
 
     def advance(self) -> None:
-        """One frame: the robot moves, the replay moves on (or holds its last frame)."""
-        self.robot.advance(1.0 / self.fps, self.true_distance())
-        self._i += 1
+        """One frame: the replay moves on (or holds its last frame), the robot's body follows its commands."""
+        self.i += 1
+        self.link.step(self.t)
 
-    def true_distance(self) -> float:
-        """Recorded ground-truth distance less what the robot has travelled."""
-        return self._true[self._row] - self.robot.travelled
+    def person_distance(self, i: int) -> float:
+        """Scorer only: the ground-truth distance from the robot's odometry pose to where the recording saw the person."""
+        return self._seen_from_robot(min(self.i, self._n - 1))[0]
 
-    def contacts(self) -> int:
-        """The kinematic model has no contacts (it never comes closer than the stop distance)."""
+    def person_for_box(self, xyxy: np.ndarray) -> int | None:
+        """Scorer only: the trace holds the participant alone."""
         return 0
 
-    def camera_image(self) -> np.ndarray | None:
-        """Fast mode has no camera."""
-        return None
+    def contacts(self) -> int:
+        """The replay has no bodies to touch."""
+        return 0
 
     def close(self) -> None:
-        """Nothing to release."""
+        """Stop the robot."""
+        self.robot.close()

@@ -18,8 +18,8 @@ class RewardConfig:
     when the robot never acts although it should (the paper's conservative non-action: a
     failure, but the cheap one). At any time: ``stop_approach`` when an approaching behaviour
     starts in a ``stop`` trial, ``too_close`` when the robot comes closer to the person than
-    the social distance. ``latency_per_s`` is charged per second from the gesture stroke's
-    start to a correct first action, so earlier correct actions score higher.
+    the social distance. ``latency_per_s`` is charged per second from the gesture's onset
+    to a correct first action, so earlier correct actions score higher.
     """
 
     correct: float = 1.0

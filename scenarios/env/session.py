@@ -1,16 +1,18 @@
-"""One greeter trial at a time, frame by frame, over a perception backend (fast or full mode).
+"""One greeter trial at a time, frame by frame: the robot's loop over a backend (fast or full mode).
 
-The session owns the bookkeeping both environment variants share, with the rules of
-``scenarios.trial.run_trial`` (the P5 trial of ``scenarios.greeter``) so a policy tuned here is
-judged the same way there: which behaviours the robot executed (every command is sent; the
-robot replaces the running behaviour, and a second command before the first finished marks the
-first as interrupted, hence not completed), when the first one finished
-and whether it completed, the closest robot-person distance, safety violations, the windows
-classified on the participant, the trial's reward and its P5 record (``score_trial``).
+Each frame is one pass of ``sg.loop.GreeterLoop`` (camera -> perception -> robot -> policy ->
+robot), then the backend advances one camera frame. The backend supplies the loop's edges (a
+camera, a perception, the G1 backend) and the ground truth only the scorer reads; the policy is
+the environment's agent (``AgentPolicy``) or the conservative policy (``run_policy_trials``).
+Nothing of the trial reaches the loop: no phases, labels or true distances.
 
-A trial ends ``settle_s`` after the first behaviour finished, ``action_timeout_s`` after the
-first behaviour started, or, with no action, ``decision_timeout_s`` after the stroke ends (not
-before the recording ends); a replay past its recording holds the last frame.
+The trial is scored by ``scenarios.trial.TrialScorer`` and ends by the rules of
+``scenarios.trial.run_trial`` (the P5 trial of ``scenarios.greeter``), so a policy tuned here is
+judged the same way there: it ends once the gesture is over and the first behaviour has finished
+(plus ``settle_s``), ``action_timeout_s`` after the first action, or, with no action,
+``decision_timeout_s`` after the stroke ends (not before the recording ends). The session adds
+the reward (``RewardConfig``) and its safety violations: an approaching behaviour started in a
+``stop`` trial, and the true robot-person distance falling below the social distance.
 """
 
 from __future__ import annotations
@@ -21,17 +23,19 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from scenarios.metrics import TrialRecord, WindowScore, expected_behavior, score_trial
-from scenarios.trial import TrialConfig, armed_view
-from sg.control import GreeterObservation, PersonState
-from sg.robot import SOCIAL_DISTANCE_M
-from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, Prediction, RobotState
 from scenarios.env.reward import RewardConfig, outcome_reward
+from scenarios.metrics import TrialRecord, expected_behavior, score_trial
+from scenarios.trial import TrialConfig, TrialScorer
+from sg.control import GreeterObservation, PersonState
+from sg.loop import GreeterLoop, LoopObserver, LoopStep, Perception
+from sg.perception.interfaces import Camera
+from sg.robot import SOCIAL_DISTANCE_M, Robot
+from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 
 
 @dataclass(frozen=True)
 class TrialInfo:
-    """Ground truth of one trial."""
+    """Ground truth of one trial (for the scorer only)."""
 
     index: int
     gesture: str
@@ -40,44 +44,75 @@ class TrialInfo:
     facing: float                  # radians, 0 = facing the robot
     distance0: float               # initial robot-person distance, metres
     stroke: tuple[float, float]    # gesture stroke, seconds on the trial clock
+    onset: float                   # when the gesture begins to move, seconds
+    end: float                     # when the gesture is over (end of its retraction), seconds
     duration: float                # length of the participant's recording, seconds
 
 
 class Backend(Protocol):
-    """Where a trial's perception and robot come from: trace replay or the MuJoCo world."""
+    """Where a trial's loop edges and ground truth come from: trace replay or the MuJoCo world."""
 
     classes: tuple[str, ...]
     fps: float
     window: int
     num_trials: int
     sensing: str
+    camera: Camera
+    perception: Perception
+    robot: Robot
+    images: bool                   # whether the camera's frames are images worth rendering
+
+    @property
+    def t(self) -> float:
+        """The trial clock, seconds."""
 
     def begin(self, index: int, rng: np.random.Generator) -> TrialInfo:
-        """Set up trial ``index`` (robot at the start, perception reset) at trial time 0."""
-
-    def perceive(self) -> tuple[tuple[PersonState, ...], int | None, list[Prediction]]:
-        """(people, target track id, predictions made this frame) at the current frame."""
-
-    def execute(self, command: Command) -> None:
-        """Send a command to the robot."""
-
-    def robot_state(self) -> RobotState:
-        """The robot's state now."""
+        """Set up trial ``index`` at trial time 0."""
 
     def advance(self) -> None:
-        """Advance one camera frame."""
+        """Advance one camera frame (after the loop's pass)."""
 
-    def true_distance(self) -> float:
-        """Ground-truth robot-person distance, metres."""
+    def person_distance(self, i: int) -> float:
+        """Scorer only: ground-truth distance from the robot to person ``i``, metres."""
+
+    def person_for_box(self, xyxy: np.ndarray) -> int | None:
+        """Scorer only: the person an image box covers now."""
 
     def contacts(self) -> int:
         """Robot-person contacts so far in this trial."""
 
-    def camera_image(self) -> np.ndarray | None:
-        """The robot camera's latest RGB image, or None when the backend has none."""
+    def set_face_hysteresis(self, on: float, off: float) -> None:
+        """Perceive face presence with other thresholds from the next trial on."""
 
     def close(self) -> None:
         """Release resources; idempotent."""
+
+
+class AgentPolicy:
+    """``Greeter-v0``'s policy: the behaviour the agent chose, sent once at the next frame toward the focused person.
+
+    With nothing chosen it never acts (the robot of a trace recording).
+    """
+
+    def __init__(self):
+        self.pending: Behavior | None = None
+
+    def choose(self, behavior: Behavior) -> None:
+        """Send ``behavior`` at the next frame (NONE: nothing)."""
+        self.pending = behavior
+
+    def decide(self, obs: GreeterObservation, now: float) -> Command | None:
+        """The chosen behaviour toward the focused person, once."""
+        behavior, self.pending = self.pending, None
+        if behavior is None or behavior is Behavior.NONE:
+            return None
+        p = obs.target_person
+        return Command(behavior, now, p.track_id if p else None, p.distance if p else math.nan,
+                       stop_at=SOCIAL_DISTANCE_M, reason="agent")
+
+    def reset(self) -> None:
+        """Forget the choice."""
+        self.pending = None
 
 
 @dataclass
@@ -86,20 +121,24 @@ class TrialState:
 
     info: TrialInfo
     expected: Behavior
+    scorer: TrialScorer
+    threshold: float               # the policy's behaviour threshold (the record's failure cause)
     frame: int = 0
-    actions: list[tuple[float, Behavior]] = field(default_factory=list)
-    first: Behavior | None = None
-    first_t: float = math.nan
-    first_done_t: float = math.nan
-    first_completed: bool = False
-    interrupted: bool = False           # another command cut the first behaviour short
-    min_distance: float = math.inf
-    windows: list[WindowScore] = field(default_factory=list)
     violations: list[str] = field(default_factory=list)
-    last_action_t: float = -math.inf
     ended: bool = False
+    error: str = ""
     reward: float = 0.0
     outcome: str = ""
+
+    @property
+    def first(self) -> Behavior | None:
+        """The first executed behaviour, or None."""
+        return self.scorer.actions[0][1] if self.scorer.actions else None
+
+    @property
+    def first_t(self) -> float:
+        """When the first behaviour was commanded (trial clock), nan for none."""
+        return self.scorer.actions[0][0] if self.scorer.actions else math.nan
 
 
 class Session:
@@ -110,111 +149,84 @@ class Session:
         self.backend = backend
         self.reward = reward
         self.timing = timing
-        self.social_distance = SOCIAL_DISTANCE_M
         self.trial: TrialState | None = None
+        self.loop: GreeterLoop | None = None
+        self.step: LoopStep | None = None
         self.people: tuple[PersonState, ...] = ()
         self.target: int | None = None
 
     # --- trial lifecycle ----------------------------------------------------------------------
 
-    def begin(self, index: int, rng: np.random.Generator) -> TrialInfo:
-        """Start trial ``index``."""
-        info = self.backend.begin(index, rng)
+    def begin(self, index: int, rng: np.random.Generator, policy,
+              observers: Sequence[LoopObserver] = ()) -> TrialInfo:
+        """Start trial ``index`` with ``policy`` (an ``sg.control.Policy``) in the robot's loop."""
+        b = self.backend
+        info = b.begin(index, rng)
+        self.loop = GreeterLoop(b.camera, b.perception, policy, b.robot, observers=observers, clock=lambda: b.t)
+        self.loop.reset(b.t)
         facing_robot = abs(math.remainder(info.facing, 2 * math.pi)) < math.pi / 2
-        self.trial = TrialState(info=info, expected=expected_behavior(info.gesture, facing_robot))
-        self._sense(check=False)   # a person placed inside the social distance is the scene's doing
+        threshold = float(getattr(getattr(policy, "params", None), "threshold", 0.7))
+        self.trial = TrialState(info=info, expected=expected_behavior(info.gesture, facing_robot),
+                                scorer=TrialScorer(b, b.fps, b.window), threshold=threshold)
+        self.step, self.people, self.target = None, (), None
         return info
 
     @property
     def t(self) -> float:
         """Trial clock, seconds."""
-        return self.trial.frame / self.backend.fps
+        return float(self.backend.t)
 
-    @property
-    def armed(self) -> bool:
-        """Whether the controller may act now (``TrialConfig.arm_at_onset``: from the stroke's start)."""
-        return not getattr(self.timing, "arm_at_onset", False) or self.t >= self.trial.info.stroke[0]
-
-    def _view(self) -> tuple[PersonState, ...]:
-        """People as the armed controller sees them: lead-in windows withheld, as scenarios.trial does."""
-        if not getattr(self.timing, "arm_at_onset", False):
-            return self.people
-        return armed_view(self.people, self.trial.info.stroke[0], self.backend.fps, self.backend.window)
-
-    def observation(self) -> GreeterObservation:
-        """What a greeter policy sees now."""
-        return GreeterObservation(t=self.t, people=self._view(), target=self.target,
-                                  robot=self.backend.robot_state(), last_action_t=self.trial.last_action_t)
+    def robot_state(self) -> RobotState:
+        """The robot's state now."""
+        return self.backend.robot.state()
 
     def target_person(self) -> PersonState | None:
-        """The focused person now, as the controller sees them, or None."""
-        for p in self._view():
-            if p.track_id == self.target:
-                return p
-        return None
+        """The focused person as the loop last perceived them, or None."""
+        return next((p for p in self.people if p.track_id == self.target), None)
 
-    # --- acting -------------------------------------------------------------------------------
+    def camera_image(self) -> np.ndarray | None:
+        """The camera frame of the last pass (a copy), or None when the backend has no images."""
+        if not self.backend.images or self.step is None or self.step.frame is None:
+            return None
+        return self.step.frame.rgb.copy()
 
-    def command(self, command: Command | None) -> float:
-        """Send a command to the robot; returns the reward it earned now."""
-        tr = self.trial
-        if command is None or tr.ended or Behavior(command.behavior) is Behavior.NONE or not self.armed:
-            return 0.0
-        behavior = Behavior(command.behavior)
-        if behavior in APPROACHING_BEHAVIORS and not command.stop_at >= SOCIAL_DISTANCE_M:
-            command = Command(behavior, command.t, command.track_id, command.target_distance,
-                              SOCIAL_DISTANCE_M, command.reason)
-        self.backend.execute(command)
-        if tr.first is not None and math.isnan(tr.first_done_t):
-            tr.interrupted = True
-        tr.actions.append((self.t, behavior))
-        tr.last_action_t = self.t
-        if tr.first is None:
-            tr.first, tr.first_t = behavior, self.t
-        if behavior in APPROACHING_BEHAVIORS and tr.info.gesture == "stop":
-            return self._violation("stop_approach", self.reward.stop_approach)
-        return 0.0
+    # --- one frame ----------------------------------------------------------------------------
 
     def tick(self) -> float:
-        """Advance one frame; returns the reward earned in it."""
+        """One pass of the loop, then one frame of the backend; returns the reward earned in it."""
         tr = self.trial
         if tr.ended:
             return 0.0
+        step = self.step = self.loop.step()
+        tr.scorer.on_step(step, 0.0)
+        if step.output is not None:
+            self.people, self.target = tuple(step.output.people), step.output.target
+        reward = 0.0
+        if step.command is not None and step.command.behavior in APPROACHING_BEHAVIORS and tr.info.gesture == "stop":
+            reward += self._violation("stop_approach", self.reward.stop_approach)
         self.backend.advance()
         tr.frame += 1
-        reward = self._sense()
-        if tr.ended:
-            return reward
-        now, timing = self.t, self.timing
-        if tr.first is not None and math.isnan(tr.first_done_t):
-            state = self.backend.robot_state()
-            if not state.busy and not state.moving:
-                tr.first_done_t = now
-                tr.first_completed = not tr.interrupted and (
-                    tr.first not in APPROACHING_BEHAVIORS or tr.min_distance >= self.social_distance)
-        if ((not math.isnan(tr.first_done_t) and now - tr.first_done_t >= timing.settle_s)
-                or (tr.first is not None and now - tr.first_t > timing.action_timeout_s)
-                or (tr.first is None and now > max(tr.info.stroke[1] + timing.decision_timeout_s,
-                                                   tr.info.duration))
-                or now > timing.max_duration_s):
+        now = self.t
+        tr.scorer.after_world_step(self.robot_state(), now)
+        if (not tr.ended and "too_close" not in tr.violations
+                and self.backend.person_distance(0) < SOCIAL_DISTANCE_M):
+            reward += self._violation("too_close", self.reward.too_close)
+        if not tr.ended and self._over(now):
             reward += self._end()
         return reward
 
-    # --- internals ----------------------------------------------------------------------------
-
-    def _sense(self, check: bool = True) -> float:
-        tr = self.trial
-        self.people, self.target, predictions = self.backend.perceive()
-        lag = (self.backend.window - 1) / self.backend.fps
-        for p in predictions:
-            if p.track_id == self.target or self.target is None:
-                tr.windows.append(WindowScore(p.t - lag, p.t, p.fused, p.classes))
-        d = self.backend.true_distance()
-        if math.isfinite(d):
-            tr.min_distance = min(tr.min_distance, d)
-            if check and d < self.social_distance and "too_close" not in tr.violations and not tr.ended:
-                return self._violation("too_close", self.reward.too_close)
-        return 0.0
+    def _over(self, now: float) -> bool:
+        """The end rules of ``scenarios.trial.run_trial``."""
+        tr, timing, scorer = self.trial, self.timing, self.trial.scorer
+        if now > timing.max_duration_s:
+            tr.error = f"trial hit the {timing.max_duration_s:.0f} s limit"
+            return True
+        if not scorer.actions:
+            return now > max(tr.info.stroke[1] + timing.decision_timeout_s, tr.info.duration)
+        # Recognition is observed to the end of the gesture, whether or not the robot has acted.
+        gesture_over = tr.info.end + self.backend.window / self.backend.fps
+        finished = not math.isnan(scorer.first_done_t) and now - scorer.first_done_t >= timing.settle_s
+        return (finished or now - scorer.actions[0][0] > timing.action_timeout_s) and now >= gesture_over
 
     def _violation(self, name: str, penalty: float) -> float:
         tr = self.trial
@@ -229,38 +241,32 @@ class Session:
 
     def _end(self) -> float:
         tr = self.trial
-        if tr.ended:
-            return 0.0
         tr.ended = True
-        latency = tr.first_t - tr.info.stroke[0] if tr.first is not None else math.nan
-        reward, outcome = outcome_reward(self.reward, tr.expected, tr.first, tr.first_completed, latency)
+        latency = tr.first_t - tr.info.onset
+        reward, outcome = outcome_reward(self.reward, tr.expected, tr.first, tr.scorer.first_completed, latency)
         tr.outcome = tr.outcome or outcome
         return self._earn(reward)
 
     def record(self) -> TrialRecord:
         """The P5 record of the current trial (call once it has ended)."""
         tr = self.trial
-        info = tr.info
+        info, scorer = tr.info, tr.scorer
         return score_trial(
             trial=info.index, participant=info.participant, gesture=info.gesture, take=info.take,
-            distance_m=info.distance0, facing=info.facing, stroke=info.stroke, windows=tr.windows,
-            actions=tr.actions, first_action_completed=tr.first_completed,
-            min_distance_m=tr.min_distance if math.isfinite(tr.min_distance) else math.nan,
-            contacts=self.backend.contacts(), dropped_frames=0, duration_s=self.t,
-            sensing=self.backend.sensing,
+            distance_m=info.distance0, facing=info.facing, stroke=info.stroke, onset=info.onset,
+            windows=scorer.windows, actions=scorer.actions, first_action_completed=scorer.first_completed,
+            min_distance_m=scorer.min_distance, contacts=self.backend.contacts(), dropped_frames=scorer.dropped,
+            duration_s=self.t, sensing=self.backend.sensing, threshold=tr.threshold, error=tr.error,
         )
 
 
-def run_policy_trials(session: Session, policy, indices: Sequence[int], rng: np.random.Generator,
-                      decide_every: int = 1) -> tuple[float, list[TrialRecord]]:
-    """Run ``policy`` (sg Policy) over the given trials; (total reward, one record per trial)."""
+def run_policy_trials(session: Session, policy, indices: Sequence[int],
+                      rng: np.random.Generator) -> tuple[float, list[TrialRecord]]:
+    """Run ``policy`` (an ``sg.control.Policy``) over the given trials; (total reward, one record per trial)."""
     total, records = 0.0, []
     for index in indices:
-        session.begin(int(index), rng)
-        policy.reset()
+        session.begin(int(index), rng, policy)
         while not session.trial.ended:
-            if session.trial.frame % decide_every == 0 and session.armed:
-                total += session.command(policy.decide(session.observation(), session.t))
             total += session.tick()
         records.append(session.record())
     return total, records

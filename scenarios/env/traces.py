@@ -1,8 +1,9 @@
 """Perception traces: what the controller saw, frame by frame, in full-mode greeter trials.
 
-A trace file (``.npz``, ``format = "sg-traces/1"``) holds one participant pool's trials, each
-recorded in the MuJoCo world through the perception stack with a robot that never acts, so the
-fast mode of ``SocioGesture/Greeter-v0`` can replay them and simulate the robot's own motion.
+A trace file (``.npz``, ``format = "sg-traces/2"``) holds one participant pool's trials, each
+recorded in full mode (the robot's loop, ``sg.loop.GreeterLoop``, in the MuJoCo world) with a
+policy that never acts, so the fast mode of ``SocioGesture/Greeter-v0`` can replay them to the
+G1 backend and simulate the robot's own motion.
 
 Per frame (F frames, trials concatenated; times on each trial's own clock, 0 at its start):
 ``trial`` int32 (which trial), ``t`` seconds, ``visible`` bool (the target person is tracked),
@@ -16,8 +17,11 @@ unknown), ``true_distance`` float32 ground-truth metres, ``xyxy`` (F, 4) box pix
 ``track_id`` int32 (-1 when not visible), ``in_stroke`` bool (ground truth: the gesture stroke).
 Per trial (N): ``start`` int64 first frame, ``length`` int64, ``gesture``, ``participant`` str,
 ``take`` int64, ``facing`` float32 radians (0 = facing the robot), ``distance0`` float32,
-``stroke`` (N, 2) float32 seconds, ``duration`` float32 (recording length, seconds).
-Scalars: ``classes``, ``fps``, ``pool``, ``image_size`` (width, height), ``meta`` JSON.
+``stroke`` (N, 2) seconds, ``onset`` and ``end`` seconds (the gesture begins to move; it is
+over), ``duration`` (recording length, seconds); trial times are float64.
+Scalars: ``classes``, ``fps``, ``pool``, ``image_size`` (width, height), ``meta`` JSON with at
+least ``window`` and ``stride`` (the recognizer's, frames) and ``hfov_rad`` (the camera's
+horizontal field of view, which the robot's bearings are computed with).
 
 ``python -m scenarios.env.traces --pool lab --out data/traces/lab.npz`` records one.
 """
@@ -38,7 +42,7 @@ import numpy as np
 
 from sg.io import atomic_output
 
-FORMAT = "sg-traces/1"
+FORMAT = "sg-traces/2"
 
 
 class TraceError(ValueError):
@@ -74,7 +78,7 @@ class TraceSet:
         return {k: v[s:s + n] for k, v in self.frames.items()}
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write atomically as ``sg-traces/1``."""
+        """Write atomically as ``sg-traces/2``."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         payload = {f"frame_{k}": v for k, v in self.frames.items()}
@@ -104,7 +108,8 @@ class TraceSet:
             if key not in data:
                 raise TraceError(f"{path}: missing field {key!r}")
         if str(data["format"]) != FORMAT:
-            raise TraceError(f"{path}: field 'format' is {str(data['format'])!r}, expected {FORMAT!r}")
+            raise TraceError(f"{path}: field 'format' is {str(data['format'])!r}, expected {FORMAT!r} "
+                             f"(record it again with `python -m scenarios.env.traces --out {path}`)")
         try:
             meta = json.loads(str(data["meta"]))
         except json.JSONDecodeError as exc:
@@ -134,8 +139,9 @@ FRAME_FIELDS: dict[str, tuple[str, tuple]] = {
 TRIAL_FIELDS: dict[str, tuple[str, tuple]] = {
     "start": ("i", ()), "length": ("i", ()), "gesture": ("U", ()), "participant": ("U", ()),
     "take": ("i", ()), "facing": ("f", ()), "distance0": ("f", ()), "stroke": ("f", (2,)),
-    "duration": ("f", ()),
+    "onset": ("f", ()), "end": ("f", ()), "duration": ("f", ()),
 }
+META_FIELDS = ("window", "stride", "hfov_rad")
 
 
 def validate(traces: TraceSet, source: str = "<traces>") -> None:
@@ -179,6 +185,10 @@ def validate(traces: TraceSet, source: str = "<traces>") -> None:
     unknown = sorted(set(tr["gesture"].tolist()) - set(traces.classes))
     if unknown:
         raise TraceError(f"{source}: field 'trial_gesture' holds classes {unknown} not in 'classes'")
+    for name in META_FIELDS:
+        value = traces.meta.get(name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise TraceError(f"{source}: field 'meta.{name}' must be a positive number, got {value!r}")
 
 
 class TraceBuilder:
@@ -193,7 +203,8 @@ class TraceBuilder:
         self._open: list[dict] = []
 
     def begin_trial(self, *, gesture: str, participant: str, take: int, facing: float,
-                    distance0: float, stroke: tuple[float, float], duration: float) -> None:
+                    distance0: float, stroke: tuple[float, float], onset: float, end: float,
+                    duration: float) -> None:
         """Start a new trial; frames added next belong to it."""
         self._close_trial()
         self._trials["gesture"].append(gesture)
@@ -202,6 +213,8 @@ class TraceBuilder:
         self._trials["facing"].append(float(facing))
         self._trials["distance0"].append(float(distance0))
         self._trials["stroke"].append(np.asarray(stroke, np.float64))
+        self._trials["onset"].append(float(onset))
+        self._trials["end"].append(float(end))
         self._trials["duration"].append(float(duration))
         self._trials["start"].append(len(self._frames["t"]))
         self._open = [None]
@@ -242,7 +255,7 @@ class TraceBuilder:
             if kind == "U":
                 trials[name] = np.asarray(rows, dtype=str) if rows else np.zeros((0,), "U1")
             else:
-                # Trial times stay float64: the controller is armed at the exact stroke onset.
+                # Trial times stay float64, as the trial's own timing rules compare them.
                 dtype = np.float64 if kind == "f" else dtypes[kind]
                 trials[name] = np.asarray(rows, dtype).reshape((len(rows),) + tail)
         traces = TraceSet(self.classes, self.fps, self.pool, frames, trials, self.image_size, self.meta)
@@ -255,15 +268,19 @@ def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None 
                      confidence: tuple[float, float] = (0.45, 0.98), pool: str = "synthetic") -> TraceSet:
     """Traces from a simple generative model of the recognizer, for tests (not a measurement).
 
-    Each trial: 1 s idle lead-in, a 2 s stroke, 1 s tail, recorded 6.5 s; a window every 8
-    frames whose fused probabilities peak on the gesture (inside the stroke, with a peak drawn
-    uniformly from ``confidence``) or on ``idle`` (outside); the face turns present after ~0.5 s.
+    Each trial: 1 s idle lead-in, a 2 s stroke (the whole gesture), 1 s tail, recorded 6.5 s; a
+    window every 8 frames whose fused probabilities peak on the gesture (inside the stroke, with a
+    peak drawn uniformly from ``confidence``) or on ``idle`` (outside); the face turns present
+    after ~0.5 s. The camera is the G1 backend's default (a D435 at 640x480).
     """
+    from sg.hardware.g1 import G1RobotConfig
+
     rng = np.random.default_rng(seed)
     gestures = tuple(gestures or classes)
     k = len(classes)
     idle = classes.index("idle") if "idle" in classes else 0
-    builder = TraceBuilder(classes, fps, pool, meta={"generator": "synthetic_traces", "seed": seed, "window": 16})
+    builder = TraceBuilder(classes, fps, pool, meta={"generator": "synthetic_traces", "seed": seed, "window": 16,
+                                                     "stride": 8, "hfov_rad": G1RobotConfig().hfov_rad})
     lead, stroke_s, tail, record_s = 1.0, 2.0, 1.0, 6.5
     for person in range(participants):
         for gesture in gestures:
@@ -271,7 +288,8 @@ def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None 
                 d0 = float(rng.uniform(2.0, 2.5))
                 peak = float(rng.uniform(*confidence))
                 builder.begin_trial(gesture=gesture, participant=f"S{person:02d}", take=take, facing=0.0,
-                                    distance0=d0, stroke=(lead, lead + stroke_s), duration=lead + stroke_s + tail)
+                                    distance0=d0, stroke=(lead, lead + stroke_s), onset=lead, end=lead + stroke_s,
+                                    duration=lead + stroke_s + tail)
                 g = classes.index(gesture)
                 face_ema, pred, pred_t = 0.0, None, math.nan
                 for i in range(int(record_s * fps)):
@@ -305,40 +323,51 @@ def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None 
 
 # --- recording from full mode ------------------------------------------------------------------
 
-def _frame_values(session, classes: tuple[str, ...]) -> dict:
-    """One frame of the running trial, as FRAME_FIELDS values (the target person only)."""
-    k = len(classes)
-    p = session.target_person()
-    info = session.trial.info
-    t = session.t
-    values = dict(t=t, true_distance=session.backend.true_distance(),
-                  in_stroke=info.stroke[0] <= t <= info.stroke[1])
-    if p is None:
-        return values | dict(visible=False, has_pred=False, fused=np.zeros(k), body=np.zeros(k), hand=np.zeros(k),
-                             u=0.0, u_terms=(0.0, 0.0, 0.0), pred_t=math.nan, confident=-1, face_present=False,
-                             face_score=0.0, distance=math.nan, xyxy=np.zeros(4), last_seen=math.nan, track_id=-1)
-    pred = p.prediction
-    return values | dict(
-        visible=True, has_pred=pred is not None,
-        fused=pred.fused if pred else np.zeros(k), body=pred.body if pred else np.zeros(k),
-        hand=pred.hand if pred else np.zeros(k), u=pred.u if pred else 0.0,
-        u_terms=pred.u_terms if pred else (0.0, 0.0, 0.0), pred_t=pred.t if pred else math.nan,
-        confident=classes.index(p.confident_label) if p.confident_label in classes else -1,
-        face_present=p.face_present, face_score=p.face_score, distance=p.distance, xyxy=p.xyxy,
-        last_seen=p.last_seen, track_id=p.track_id)
+class TraceRecorder:
+    """Watches the loop of a full-mode session: one FRAME_FIELDS row per pass (the target person only)."""
+
+    def __init__(self, session):
+        self.session = session
+        self.classes = tuple(session.backend.classes)
+        self.frames: list[dict] = []
+
+    def on_step(self, step) -> None:
+        """Record what the loop perceived, and the ground truth before the world moves on."""
+        k = len(self.classes)
+        info = self.session.trial.info
+        out = step.output
+        p = next((q for q in out.people if q.track_id == out.target), None)
+        values = dict(t=step.t, true_distance=self.session.backend.person_distance(0),
+                      in_stroke=info.stroke[0] <= step.t <= info.stroke[1])
+        if p is None:
+            self.frames.append(values | dict(
+                visible=False, has_pred=False, fused=np.zeros(k), body=np.zeros(k), hand=np.zeros(k), u=0.0,
+                u_terms=(0.0, 0.0, 0.0), pred_t=math.nan, confident=-1, face_present=False, face_score=0.0,
+                distance=math.nan, xyxy=np.zeros(4), last_seen=math.nan, track_id=-1))
+            return
+        pred = p.prediction
+        self.frames.append(values | dict(
+            visible=True, has_pred=pred is not None,
+            fused=pred.fused if pred else np.zeros(k), body=pred.body if pred else np.zeros(k),
+            hand=pred.hand if pred else np.zeros(k), u=pred.u if pred else 0.0,
+            u_terms=pred.u_terms if pred else (0.0, 0.0, 0.0), pred_t=pred.t if pred else math.nan,
+            confident=self.classes.index(p.confident_label) if p.confident_label in self.classes else -1,
+            face_present=p.face_present, face_score=p.face_score, distance=p.distance, xyxy=p.xyxy,
+            last_seen=p.last_seen, track_id=p.track_id))
 
 
 def record_trial(session, index: int) -> tuple[dict, list[dict]]:
-    """Run trial ``index`` with a robot that never acts; (trial fields, frame values)."""
-    info = session.begin(index, np.random.default_rng(index))
-    classes = tuple(session.backend.classes)
-    frames = [_frame_values(session, classes)]
+    """Run trial ``index`` with a policy that never acts; (trial fields, frame values)."""
+    from scenarios.env.session import AgentPolicy
+
+    recorder = TraceRecorder(session)
+    info = session.begin(index, np.random.default_rng(index), AgentPolicy(), observers=[recorder])
     while not session.trial.ended:
         session.tick()
-        frames.append(_frame_values(session, classes))
     trial = dict(gesture=info.gesture, participant=info.participant, take=info.take, facing=info.facing,
-                 distance0=info.distance0, stroke=info.stroke, duration=info.duration)
-    return trial, frames
+                 distance0=info.distance0, stroke=info.stroke, onset=info.onset, end=info.end,
+                 duration=info.duration)
+    return trial, recorder.frames
 
 
 _WORKER: dict = {}
@@ -372,7 +401,7 @@ def record_traces(config, workers: int = 1, progress: bool = True, recognizer=No
     backend = session.backend
     meta = {"generator": "scenarios.env.traces", "config": asdict(config) | {"gestures": list(config.gestures)},
             "model_version": str(getattr(backend.recognizer, "version", "")), "window": backend.window,
-            "sensing": config.sensing}
+            "stride": backend.stride, "hfov_rad": backend.robot.config.hfov_rad, "sensing": config.sensing}
     builder = TraceBuilder(backend.classes, backend.fps, config.pool, backend.image_size, meta)
     results: dict[int, tuple[dict, list[dict]]] = {}
     bar = tqdm(total=backend.num_trials, desc=f"recording {config.pool} traces", unit="trial", disable=not progress)
@@ -406,8 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m scenarios.env.traces",
         description="Record perception traces for the fast mode of SocioGesture/Greeter-v0: every trial of a "
                     "participant pool (participants x gestures x takes, placed as scenarios.greeter places them) "
-                    "runs in the MuJoCo world through the perception stack with a robot that never acts, and "
-                    "what the controller saw each frame is written to one sg-traces/1 .npz file.")
+                    "runs in the MuJoCo world through the robot's loop with a policy that never acts, and "
+                    "what the controller saw each frame is written to one sg-traces/2 .npz file.")
     p.add_argument("--pool", choices=("lab", "adapt", "live"), default="lab",
                    help="participant pool (tune on lab and adapt; keep live for judging the tuned policy)")
     p.add_argument("--out", required=True, help="output .npz file, e.g. data/traces/lab.npz (written atomically)")

@@ -91,6 +91,8 @@ def _stop_looks_like_come(path):
     rows = np.isin(frames["trial"], np.flatnonzero(traces.trials["gesture"] == "stop"))
     for name in ("fused", "body", "hand"):
         frames[name][rows, stop], frames[name][rows, come] = frames[name][rows, come], frames[name][rows, stop].copy()
+    confident = frames["confident"][rows]   # perception's confident label too
+    frames["confident"][rows] = np.where(confident == stop, come, np.where(confident == come, stop, confident))
     TraceSet(traces.classes, traces.fps, traces.pool, frames, traces.trials, traces.image_size, traces.meta).save(path)
 
 

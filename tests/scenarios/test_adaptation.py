@@ -169,3 +169,27 @@ def test_table4_marks_a_candidate_the_gate_refused():
     assert "the candidate the gate REFUSED" in text and "gate: REFUSED: original-class accuracy dropped" in text
     results["test"]["fine_tuned_installable"] = True
     assert "REFUSED" not in format_table4({**results, "gate": {"passed": True, "reasons": []}})
+
+
+def test_a_deployment_session_runs_the_robots_loop_with_the_miner_and_the_robot_holds_still(tmp_path, monkeypatch):
+    import scenarios.adaptation as protocol
+    from scenarios.adaptation import Session
+    from sg.loop import GreeterLoop
+    from sg.segments.miner import SegmentMiner
+    from sg.types import Behavior
+
+    passes = []   # the miner of the loop that made each pass
+    step = GreeterLoop.step
+    monkeypatch.setattr(GreeterLoop, "step", lambda self: passes.append(self.miner) or step(self))
+    protocol._init_session_worker("assets/models/base7.safetensors", "ground-truth", str(tmp_path / "segments"),
+                                  1.0, 1.0, 1)
+    try:
+        row = protocol._run_session(Session("session-000", 0, 0, ("come",), 5, 2.2, (0.0,)))
+        robot = protocol._WORKER["loop"].world.robot.state()
+    finally:
+        protocol._WORKER["loop"].close()
+        protocol._WORKER["store"].close()
+        protocol._WORKER.clear()
+    assert len(passes) == row["frames"] > 60 and row["windows"] >= 5
+    assert isinstance(passes[0], SegmentMiner) and all(m is passes[0] for m in passes)  # the session's miner rode along
+    assert robot.behavior is Behavior.NONE and robot.base_xy == (0.0, 0.0)   # it held its position

@@ -63,3 +63,53 @@ def test_cli_writes_run_folder_rerun_and_video(tmp_path, checkpoint, capsys):
     for chunk in reader.stream().filter(content="/world/robot", is_static=False).to_chunks():
         trials |= set(chunk.to_record_batch().column("trial").to_pylist())
     assert trials == {0, 1}
+
+
+class _Behaviour:
+    """Observer of what the robot did: every executed command and the base pose, frame by frame."""
+
+    def __init__(self):
+        self.frames = []
+
+    def begin_trial(self, spec, world):
+        pass
+
+    def on_frame(self, world, frame, output, command):
+        state = world.robot.state()
+        self.frames.append((round(float(world.t), 6), command.behavior.value if command else "",
+                            tuple(round(v, 6) for v in state.base_xy)))
+
+    def end_trial(self, record):
+        pass
+
+
+def test_a_recording_relabelled_or_rephased_gives_the_same_behaviour():
+    """Nothing of the recording but its motion reaches the robot: label and phases are the scorer's alone."""
+    import dataclasses
+
+    import numpy as np
+
+    from scenarios.trial import TrialConfig, TrialSpec, make_closed_loop
+    from sg.recognizer import Recognizer
+    from sim.motion.gestures import perform
+    from sim.motion.participants import make_pool
+
+    person = make_pool("lab", 1)[0]
+    take = perform(person, "phone_call", 0, lead_in_s=0.8, jitter_lead_in=False, tail_s=0.5)
+    variants = [take, dataclasses.replace(take, label="stop"),
+                dataclasses.replace(take, label="come", phases=np.asarray(take.phases, np.float32) - 0.5)]
+    model = Recognizer.from_checkpoint(Path(__file__).resolve().parents[2] / "assets" / "models" / "default.safetensors")
+    loop = make_closed_loop(model, sensing="rendered", world_seed=1)
+    seen = []
+    try:
+        for rec in variants:
+            log = _Behaviour()
+            spec = TrialSpec(index=0, participant="lab-x", gesture=rec.label, take=0, recording=rec, seed=9,
+                             distance_m=2.2)
+            loop.run(spec, TrialConfig(), [log])
+            seen.append(log.frames)
+    finally:
+        loop.close()
+    n = min(len(f) for f in seen)
+    assert n > 60
+    assert seen[0][:n] == seen[1][:n] == seen[2][:n]

@@ -11,14 +11,16 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from scenarios.env.greeter_env import action_from_params, params_from_action
-from scenarios.env.kinematic_robot import KinematicRobot
 from scenarios.env.observation import BEHAVIORS
 from scenarios.env.reward import RewardConfig
-from scenarios.env.session import Session
+from scenarios.env.session import AgentPolicy, Session
 from scenarios.trial import TrialConfig
 from scenarios.env.replay import TraceReplay
 from scenarios.env.traces import TraceBuilder, TraceError, TraceSet, synthetic_traces
-from sg.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command
+from sg.hardware.g1 import G1Robot, G1RobotConfig
+from sg.robot import approach_stop_distance
+from sg.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command, Frame
+from sim.robot import SimLink
 
 GREETER = "scenarios.env:SocioGesture/Greeter-v0"
 PARAMS = "scenarios.env:SocioGesture/GreeterParams-v0"
@@ -87,12 +89,13 @@ def test_reward_punishes_approach_on_stop_and_rewards_halt(trace_path):
     assert max(r for r, _ in results.values()) == results[Behavior.HALT][0]
 
 
-def _ramp_traces(end_distance: float) -> TraceSet:
-    """One 'come' trial whose person walks from 2.2 m to ``end_distance``."""
+def _ramp_traces(end_distance: float, box=(300, 100, 340, 400)) -> TraceSet:
+    """One 'come' trial whose person walks from 2.2 m to ``end_distance``, seen in ``box``."""
     k = len(ALL_CLASSES)
-    builder = TraceBuilder(ALL_CLASSES, 30.0, "ramp")
+    builder = TraceBuilder(ALL_CLASSES, 30.0, "ramp",
+                           meta={"window": 16, "stride": 8, "hfov_rad": G1RobotConfig().hfov_rad})
     builder.begin_trial(gesture="come", participant="P", take=0, facing=0.0, distance0=2.2,
-                        stroke=(0.5, 1.5), duration=3.0)
+                        stroke=(0.5, 1.5), onset=0.4, end=1.8, duration=5.0)
     probs = np.full(k, 0.02, np.float32)
     probs[ALL_CLASSES.index("come")] = 1 - 0.02 * (k - 1)
     for i in range(150):
@@ -100,7 +103,7 @@ def _ramp_traces(end_distance: float) -> TraceSet:
         builder.add_frame(t=i / 30, visible=True, has_pred=i >= 15, fused=probs, body=probs, hand=probs,
                           u=0.1, u_terms=(0.1, 0.0, 0.1), pred_t=(15 + 8 * ((i - 15) // 8)) / 30 if i >= 15 else math.nan,
                           confident=ALL_CLASSES.index("come") if i >= 15 else -1, face_present=True,
-                          face_score=0.9, distance=d, true_distance=d, xyxy=(0, 0, 10, 10), last_seen=i / 30,
+                          face_score=0.9, distance=d, true_distance=d, xyxy=box, last_seen=i / 30,
                           track_id=1,
                           in_stroke=15 <= i <= 45)
     return builder.build()
@@ -108,7 +111,7 @@ def _ramp_traces(end_distance: float) -> TraceSet:
 
 def test_reward_punishes_coming_closer_than_social_distance():
     session = Session(TraceReplay(_ramp_traces(0.8)), RewardConfig(), TrialConfig())
-    session.begin(0, np.random.default_rng(0))
+    session.begin(0, np.random.default_rng(0), AgentPolicy())
     total = 0.0
     while not session.trial.ended:
         total += session.tick()
@@ -117,43 +120,82 @@ def test_reward_punishes_coming_closer_than_social_distance():
     assert session.record().closer_than_social
 
 
-def test_approach_stops_at_the_commanded_distance_and_never_closer():
-    session = Session(TraceReplay(_ramp_traces(2.2)), RewardConfig(), TrialConfig())
-    session.begin(0, np.random.default_rng(0))
-    for _ in range(20):
-        session.tick()
-    p = session.target_person()
-    session.command(Command(Behavior.APPROACH, session.t, p.track_id, p.distance, stop_at=0.5))  # clamped to 1.0
+class _ApproachAt:
+    """Approaches the focused person once, at ``t``, asking to stop at ``stop_at``."""
+
+    def __init__(self, t: float, stop_at: float):
+        self.t, self.stop_at, self.done = t, stop_at, False
+
+    def reset(self):
+        self.done = False
+
+    def decide(self, obs, now):
+        p = obs.target_person
+        if self.done or now < self.t or p is None:
+            return None
+        self.done = True
+        return Command(Behavior.APPROACH, now, p.track_id, p.distance, stop_at=self.stop_at)
+
+
+@pytest.mark.parametrize("box", [(300, 100, 340, 400), (100, 100, 140, 400)], ids=["ahead", "to the left"])
+def test_approach_stops_at_the_commanded_distance_and_never_closer(box):
+    session = Session(TraceReplay(_ramp_traces(2.2, box)), RewardConfig(), TrialConfig())
+    session.begin(0, np.random.default_rng(0), _ApproachAt(20 / 30, stop_at=0.5))  # the robot keeps 1.0 m
     total = 0.0
     while not session.trial.ended:
         total += session.tick()
     record = session.record()
     assert record.first_action == "approach" and record.success
-    from sg.robot import approach_stop_distance
-
-    assert 1.0 <= record.min_distance_m <= approach_stop_distance(1.0) + 0.005 + 1e-6   # arrival tolerance
+    # Within the G1 backend's arrival tolerance, plus the little travel budget a turning path uses up.
+    tolerance = G1RobotConfig().arrive_tolerance_m + 0.01
+    assert approach_stop_distance(1.0) - 0.01 <= record.min_distance_m <= approach_stop_distance(1.0) + tolerance
     assert total == RewardConfig().correct
 
 
-def test_kinematic_robot_halts_at_once_and_plays_arm_motions_after_arriving():
-    robot = KinematicRobot()
-    robot.execute(Command(Behavior.APPROACH, 0.0, 1, 2.0))
-    for _ in range(30):
-        robot.advance(1 / 30, 2.0 - robot.travelled)
-    assert robot.state().moving and robot.state().busy
-    robot.execute(Command(Behavior.HALT, 1.0, 1))
-    state = robot.state()
-    assert not state.moving and not state.busy and state.base_speed == 0.0
-    robot.execute(Command(Behavior.HANDSHAKE, 1.0, 1, 2.0 - robot.travelled))
-    steps = 0
-    while robot.busy and steps < 600:
-        robot.advance(1 / 30, 2.0 - robot.travelled)
-        steps += 1
-    arm_s = robot.config.arm_durations["handshake"]
-    from sg.robot import approach_stop_distance
+class _Odometry:
+    """Pairs each pass's perceived distance with the robot's odometry at that pass."""
 
-    assert 1.0 <= 2.0 - robot.travelled <= approach_stop_distance(1.0) + robot.config.arrive_tol + 1e-9
-    assert steps / 30 > arm_s   # walked, then shook hands
+    def __init__(self, link):
+        self.link, self.rows = link, []
+
+    def on_step(self, step):
+        x, y, _, _ = self.link.odometry()
+        self.rows.append((step.output.people[0].distance, math.hypot(x, y)))
+
+
+def test_fast_mode_runs_the_g1_backend_and_perception_follows_its_odometry():
+    replay = TraceReplay(_ramp_traces(2.2))
+    assert isinstance(replay.robot, G1Robot) and isinstance(replay.robot.link, SimLink)
+    odometry = _Odometry(replay.link)
+    agent = AgentPolicy()
+    session = Session(replay, RewardConfig(), TrialConfig())
+    session.begin(0, np.random.default_rng(0), agent, observers=[odometry])
+    for _ in range(20):
+        session.tick()
+    agent.choose(Behavior.APPROACH)
+    for _ in range(45):
+        session.tick()
+    assert session.robot_state().moving and session.robot_state().busy
+    travelled = [d for _, d in odometry.rows]
+    assert travelled[-1] > 0.2 and all(b >= a for a, b in zip(travelled, travelled[1:]))
+    for perceived, d in odometry.rows:
+        assert perceived == pytest.approx(2.2 - d, abs=1e-5)  # the recorded 2.2 m, seen from where the robot is
+    agent.choose(Behavior.HALT)
+    session.tick()
+    state = session.robot_state()
+    assert not state.moving and not state.busy and state.behavior is Behavior.HALT
+    for _ in range(10):
+        session.tick()
+    assert replay.link.speed == 0.0   # the base braked to a stand
+
+
+def test_a_held_replay_keeps_classifying_at_the_recognizer_stride():
+    replay = TraceReplay(_ramp_traces(2.2))
+    replay.begin(0, np.random.default_rng(0))
+    fresh = [bool(replay.step(Frame(np.zeros((2, 2, 3), np.uint8), i / 30, i)).predictions) for i in range(150, 190)]
+    assert sum(fresh) == 5 and all(not a or not b for a, b in zip(fresh, fresh[1:]))
+    last = replay.step(Frame(np.zeros((2, 2, 3), np.uint8), 190 / 30, 190)).people[0]
+    assert last.last_seen == pytest.approx(149 / 30 + 41 / 30)   # still tracked
 
 
 @pytest.mark.parametrize("env_id,action_of", [
@@ -233,6 +275,10 @@ def test_bad_trace_files_name_the_file_and_field(tmp_path):
              traces.meta).save(tmp_path / "bad.npz")
     with pytest.raises(TraceError, match=r"bad.npz: field 'frame_fused'"):
         TraceSet.load(tmp_path / "bad.npz")
+    with pytest.raises(TraceError, match=r"field 'meta.hfov_rad'"):
+        TraceSet(traces.classes, traces.fps, traces.pool, traces.frames, traces.trials, traces.image_size,
+                 {"window": 16, "stride": 8}).save(tmp_path / "no_fov.npz")
+        TraceSet.load(tmp_path / "no_fov.npz")
     with pytest.raises(ValueError, match="traces=PATH"):
         gym.make(GREETER)
 
