@@ -169,6 +169,19 @@ class TrialScorer:
                 first not in APPROACHING_BEHAVIORS or self.min_distance >= SOCIAL_DISTANCE_M)
 
 
+def trial_end(scorer: "TrialScorer", now: float, config: TrialConfig, *, stroke_end: float, duration: float,
+              gesture_over: float) -> str | None:
+    """None while the trial goes on; else why it ended ("" for a normal end, or the error)."""
+    if now > config.max_duration_s:
+        return f"trial hit the {config.max_duration_s:.0f} s limit"
+    if not scorer.actions:
+        return "" if now > max(stroke_end + config.decision_timeout_s, duration) else None
+    # Recognition is observed to the end of the gesture, whether or not the robot has acted.
+    finished = not math.isnan(scorer.first_done_t) and now - scorer.first_done_t >= config.settle_s
+    timed_out = now - scorer.actions[0][0] > config.action_timeout_s
+    return "" if (finished or timed_out) and now >= gesture_over else None
+
+
 def run_trial(
     world: Any,
     loop: GreeterLoop,
@@ -195,7 +208,6 @@ def run_trial(
     scorer = TrialScorer(world, fps, window)
     for obs in observers:
         obs.begin_trial(spec, world)
-    error = ""
     while True:
         step = loop.step()
         scorer.on_step(step, t0)
@@ -204,16 +216,9 @@ def run_trial(
         world.step()
         now = float(world.t) - t0
         scorer.after_world_step(world.robot.state(), now)
-        if scorer.actions:
-            finished = not math.isnan(scorer.first_done_t) and now - scorer.first_done_t >= config.settle_s
-            if finished and now >= gesture_over:
-                break
-            if now - scorer.actions[0][0] > config.action_timeout_s and now >= gesture_over:
-                break
-        elif now > max(stroke[1] + config.decision_timeout_s, spec.recording.duration):
-            break
-        if now > config.max_duration_s:
-            error = f"trial hit the {config.max_duration_s:.0f} s limit"
+        error = trial_end(scorer, now, config, stroke_end=stroke[1], duration=spec.recording.duration,
+                          gesture_over=gesture_over)
+        if error is not None:
             break
     record = score_trial(
         trial=spec.index, participant=spec.participant, gesture=spec.gesture, take=spec.take,

@@ -25,7 +25,7 @@ import numpy as np
 
 from scenarios.env.reward import RewardConfig, outcome_reward
 from scenarios.metrics import TrialRecord, expected_behavior, score_trial
-from scenarios.trial import TrialConfig, TrialScorer
+from scenarios.trial import TrialConfig, TrialScorer, trial_end
 from sg.control import GreeterObservation, PersonState
 from sg.loop import GreeterLoop, LoopObserver, LoopStep, Perception
 from sg.perception.interfaces import Camera
@@ -217,16 +217,12 @@ class Session:
 
     def _over(self, now: float) -> bool:
         """The end rules of ``scenarios.trial.run_trial``."""
-        tr, timing, scorer = self.trial, self.timing, self.trial.scorer
-        if now > timing.max_duration_s:
-            tr.error = f"trial hit the {timing.max_duration_s:.0f} s limit"
-            return True
-        if not scorer.actions:
-            return now > max(tr.info.stroke[1] + timing.decision_timeout_s, tr.info.duration)
-        # Recognition is observed to the end of the gesture, whether or not the robot has acted.
-        gesture_over = tr.info.end + self.backend.window / self.backend.fps
-        finished = not math.isnan(scorer.first_done_t) and now - scorer.first_done_t >= timing.settle_s
-        return (finished or now - scorer.actions[0][0] > timing.action_timeout_s) and now >= gesture_over
+        tr = self.trial
+        end = trial_end(tr.scorer, now, self.timing, stroke_end=tr.info.stroke[1], duration=tr.info.duration,
+                        gesture_over=tr.info.end + self.backend.window / self.backend.fps)
+        if end:
+            tr.error = end
+        return end is not None
 
     def _violation(self, name: str, penalty: float) -> float:
         tr = self.trial
