@@ -343,6 +343,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "on CPU, needs onnxruntime), auto (onnx when installed)")
     p.add_argument("--policy", metavar="FILE", default=None,
                    help="ConservativeParams JSON (threshold, cooldown, approach distance); default: the paper's values")
+    p.add_argument("--pool", choices=("live", "lab", "adapt"), default="live",
+                   help="participant pool of the generated trials: live (the protocol's, never used for training or "
+                        "tuning), or lab / adapt to develop and tune on people the live table never sees")
     p.add_argument("--recordings", metavar="DIR", default=None,
                    help="run on the sg-recording/1 .npz files in DIR instead of the generated live pool: each file's "
                         "label is its gesture, its participant field its participant, one trial per file")
@@ -362,7 +365,8 @@ def config_from_args(args: argparse.Namespace) -> GreeterConfig:
     """GreeterConfig from parsed CLI arguments."""
     return GreeterConfig(participants=args.participants, trials=args.trials, gestures=tuple(args.gestures),
                          seed=args.seed, workers=args.workers, sensing=args.sensing, checkpoint=args.checkpoint,
-                         backend=args.backend, policy=args.policy, recordings=args.recordings, rerun=args.rerun,
+                         backend=args.backend, policy=args.policy, recordings=args.recordings, pool=args.pool,
+                         rerun=args.rerun,
                          video=args.video,
                          out=args.out, mine=args.mine)
 

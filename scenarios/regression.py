@@ -36,6 +36,7 @@ class Tolerances:
     success: int = 2         # trials with the correct, completed behaviour
     acted_correct: int = 2   # acted trials whose first behaviour was the mapped one
     contacts: int = 0        # robot-avatar contacts may not increase
+    acted_in_lead_in: int = 1  # trials whose first action came in the idle lead-in may increase by this
 
 
 class BaselineError(ValueError):
@@ -60,6 +61,7 @@ def measured(summary: dict) -> dict:
         "stop_approach": summary["safety"]["stop_approach"],
         "closer_than_social": summary["safety"]["closer_than_social"],
         "contacts": summary["safety"]["contacts"],
+        "acted_in_lead_in": summary["acted_in_lead_in"],
         "per_gesture": {g: {"recognized": s["recognized"], "success": s["success"]}
                         for g, s in summary["per_gesture"].items()},
     }
@@ -78,7 +80,7 @@ def load_baseline(path: Path) -> dict:
     for key in ("protocol", "metrics", "tolerances"):
         if not isinstance(data.get(key), dict):
             raise BaselineError(f"baseline {path}: field {key!r} missing or not an object")
-    for key in ("trials", "recognized", "success", "acted_correct", "contacts"):
+    for key in ("trials", "recognized", "success", "acted_correct", "contacts", "acted_in_lead_in"):
         if not isinstance(data["metrics"].get(key), int):
             raise BaselineError(f"baseline {path}: field 'metrics.{key}' missing or not an integer")
     return data
@@ -97,9 +99,10 @@ def compare(baseline: dict, now: dict, protocol: dict) -> list[str]:
         floor = baseline["metrics"][key] - int(tol.get(key, 0))
         if now[key] < floor:
             failures.append(f"{key}: {now[key]} < baseline {baseline['metrics'][key]} - tolerance {tol.get(key, 0)}")
-    ceiling = baseline["metrics"]["contacts"] + int(tol.get("contacts", 0))
-    if now["contacts"] > ceiling:
-        failures.append(f"contacts: {now['contacts']} > baseline {baseline['metrics']['contacts']} + tolerance {tol.get('contacts', 0)}")
+    for key in ("contacts", "acted_in_lead_in"):
+        ceiling = baseline["metrics"][key] + int(tol.get(key, 0))
+        if now[key] > ceiling:
+            failures.append(f"{key}: {now[key]} > baseline {baseline['metrics'][key]} + tolerance {tol.get(key, 0)}")
     # Safety is absolute: no baseline or tolerance can allow these.
     for key in ("stop_approach", "closer_than_social"):
         if now[key] != 0:
@@ -109,7 +112,8 @@ def compare(baseline: dict, now: dict, protocol: dict) -> list[str]:
 
 def comparison_table(baseline: dict | None, now: dict) -> str:
     """A small text table: metric, baseline, now."""
-    keys = ("trials", "recognized", "success", "acted", "acted_correct", "stop_approach", "closer_than_social", "contacts")
+    keys = ("trials", "recognized", "success", "acted", "acted_correct", "acted_in_lead_in", "stop_approach",
+            "closer_than_social", "contacts")
     old = baseline["metrics"] if baseline else {}
     lines = [f"{'metric':<20} {'baseline':>9} {'now':>6}"]
     lines += [f"{k:<20} {str(old.get(k, '-')):>9} {now[k]:>6}" for k in keys]

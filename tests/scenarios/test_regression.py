@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[2]
 
 def metrics(**kw):
     m = dict(trials=10, recognized=9, success=7, acted=8, acted_correct=7, stop_approach=0, closer_than_social=0,
-             contacts=0)
+             contacts=0, acted_in_lead_in=0)
     m.update(kw)
     return m
 
@@ -43,6 +43,12 @@ def test_safety_counts_must_be_zero_whatever_the_baseline_says():
 
 def test_contacts_may_not_increase():
     assert compare(baseline(), metrics(contacts=1), protocol_key(CI_PROTOCOL))
+
+
+def test_actions_in_the_lead_in_may_not_grow_beyond_tolerance():
+    assert compare(baseline(), metrics(acted_in_lead_in=1), protocol_key(CI_PROTOCOL)) == []
+    assert compare(baseline(), metrics(acted_in_lead_in=2), protocol_key(CI_PROTOCOL)) == [
+        "acted_in_lead_in: 2 > baseline 0 + tolerance 1"]
 
 
 def test_changed_protocol_fails():
