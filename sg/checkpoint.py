@@ -2,13 +2,16 @@
 
 The metadata carries at least the class names, the layout name, the model config and a
 sha256 of the weights; ``load_checkpoint`` recomputes that hash and refuses a file whose
-weights do not match (tampered or truncated), or one trained for another layout.
+weights do not match (tampered or truncated), or one trained for another layout. An optional
+``temperature`` (the fused-logit temperature of ``sg.calibration``) must be a finite number in
+[0.01, 100]; a checkpoint without it means T = 1.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 
 import torch
@@ -22,6 +25,23 @@ _META_KEY = "sg_metadata"
 
 class CheckpointError(ValueError):
     """A checkpoint cannot be used; the message names the file and the field."""
+
+
+TEMPERATURE_RANGE = (1e-2, 1e2)
+
+
+def temperature_of(meta: dict, path: str | os.PathLike = "<checkpoint>") -> float:
+    """The calibration temperature a checkpoint's metadata declares (1.0 when absent); refuses a
+    non-numeric, non-finite or out-of-range value with a ``CheckpointError`` naming file and field."""
+    if "temperature" not in meta:
+        return 1.0
+    t = meta["temperature"]
+    if isinstance(t, bool) or not isinstance(t, (int, float)):
+        raise CheckpointError(f"{path}: field 'temperature' must be a number, got {t!r}")
+    lo, hi = TEMPERATURE_RANGE
+    if not math.isfinite(t) or not lo <= t <= hi:
+        raise CheckpointError(f"{path}: field 'temperature' must be a finite number in [{lo:g}, {hi:g}], got {t!r}")
+    return float(t)
 
 
 def weights_sha256(state_dict: dict[str, torch.Tensor]) -> str:
@@ -86,6 +106,7 @@ def load_checkpoint(path: str | os.PathLike, expected_layout: str | None = None
             raise CheckpointError(f"{path}: metadata field {key!r} missing")
     if expected_layout is not None and meta["layout"] != expected_layout:
         raise CheckpointError(f"{path}: field 'layout' is {meta['layout']!r}, but this system uses {expected_layout!r}")
+    temperature_of(meta, path)
     try:
         state = load_file(str(path))
     except Exception as exc:

@@ -7,8 +7,11 @@ training modes as independent jobs (local processes, or a Ray cluster when asked
 reports clean accuracy as mean +- std over folds and each occlusion as mean +- std over the
 realizations of the accuracy pooled over all held-out windows, exactly the layout of Table 1.
 
-``python -m sg.evaluate --data windows.npz --checkpoint model.safetensors`` scores a model;
-``python -m sg.evaluate --data windows.npz --loso`` runs P1. Both write JSON and Markdown.
+``python -m sg.evaluate --data windows.npz --checkpoint model.safetensors`` scores a model,
+including its calibration (``calibration_summary``: expected calibration error, 15 equal-width
+bins, with the checkpoint's temperature and without it, and the reliability diagram
+``reliability.png``); ``python -m sg.evaluate --data windows.npz --loso`` runs P1. Both write
+JSON and Markdown.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from sg.checkpoint import CheckpointError, load_model
+from sg.checkpoint import CheckpointError, load_model, temperature_of
 from sg.features import FeatureConfig, as_tensor, derive_channels, normalize
 from sg.losses import TRAINING_MODES
 from sg.model import DualStreamGCN, ModelConfig
@@ -99,6 +102,27 @@ def evaluate_model(model: DualStreamGCN, dataset: WindowDataset, realizations: i
     counts = evaluate_counts(model, dataset, realizations, seed, features=features)
     n = max(1, counts["n"])
     return {col: _mean_std([c / n for c in counts[col]]) for col in COLUMNS} | {"n": counts["n"]}
+
+
+def calibration_summary(model: DualStreamGCN, dataset: WindowDataset, temperature: float = 1.0,
+                        features: FeatureConfig = FeatureConfig(), diagram: str | os.PathLike | None = None,
+                        title: str = "") -> dict:
+    """ECE (15 bins) of the fused head with ``temperature`` and at T = 1, mean confidence, the
+    per-bin table; writes the reliability diagram to ``diagram`` when given."""
+    from sg.calibration import nll, reliability, reliability_diagram, softmax
+    from sg.calibration import dataset_logits
+
+    fused, _, _ = dataset_logits(model, dataset, features)
+    raw, cal = softmax(fused), softmax(fused, temperature)
+    r_raw, r_cal = reliability(raw, dataset.label), reliability(cal, dataset.label)
+    if diagram is not None:
+        curves = [("T = 1", raw)] + ([(f"T = {temperature:.3f}", cal)] if temperature != 1.0 else [])
+        reliability_diagram(diagram, dataset.label, curves, title=title)
+    return {"temperature": float(temperature), "ece": r_cal.ece, "ece_uncalibrated": r_raw.ece,
+            "nll": nll(fused, dataset.label, temperature), "nll_uncalibrated": nll(fused, dataset.label),
+            "mean_confidence": float(cal.max(1).mean()) if len(cal) else float("nan"),
+            "mean_confidence_uncalibrated": float(raw.max(1).mean()) if len(raw) else float("nan"),
+            "reliability": r_cal.to_dict(), "reliability_uncalibrated": r_raw.to_dict()}
 
 
 def _fold_job(job: dict) -> dict:
@@ -270,14 +294,24 @@ def main(argv: list[str] | None = None) -> int:
             if list(meta["classes"]) != list(data.classes):
                 from sg.train import select_classes
                 data = select_classes(data, tuple(meta["classes"]))
-            result = evaluate_model(model, data, args.realizations, args.seed, FeatureConfig(**meta.get("feature_config", {})))
+            features = FeatureConfig(**meta.get("feature_config", {}))
+            result = evaluate_model(model, data, args.realizations, args.seed, features)
+            t = temperature_of(meta, args.checkpoint)
+            cal = calibration_summary(model, data, t, features, diagram=out / "reliability.png",
+                                      title=f"{Path(args.checkpoint).name} on {Path(args.data).name}: {len(data)} windows")
             report = {"checkpoint": str(args.checkpoint), "weights_sha256": meta["weights_sha256"], "data": args.data,
-                      "classes": meta["classes"], "result": result}
+                      "classes": meta["classes"], "result": result, "calibration": cal}
             _write(out / "eval.json", json.dumps(report, indent=2))
             md = markdown_table({meta.get("train_config", {}).get("mode", "model"): result})
+            cal_md = (f"Calibration (fused head, 15 equal-width bins): ECE {100 * cal['ece']:.2f}% at the checkpoint's "
+                      f"temperature {t:.3f} ({100 * cal['ece_uncalibrated']:.2f}% at T = 1); mean top-1 confidence "
+                      f"{cal['mean_confidence']:.3f} ({cal['mean_confidence_uncalibrated']:.3f} at T = 1). "
+                      f"Reliability diagram: reliability.png.")
             _write(out / "eval.md", f"# Recognition on {args.data}\n\nModel {meta['weights_sha256'][:12]}, "
-                   f"{result['n']} windows. Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n")
+                   f"{result['n']} windows. Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n\n"
+                   f"{cal_md}\n")
             print(md)
+            print(cal_md)
             return 0
         from sg.train import TrainConfig, _parse_classes
         modes = [m.strip() for m in args.modes.split(",") if m.strip()]

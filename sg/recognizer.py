@@ -6,6 +6,10 @@ All windows of a frame go through ONE batched forward pass; features come from
 Backends: ``"torch"`` (eager, inference mode) or ``"onnx"`` (the same weights exported to ONNX
 in memory at load time and run by ONNX Runtime; about 3x faster on a CPU, see ``sg.bench``).
 ``"auto"`` picks ONNX Runtime when it is installed.
+
+Calibration: the checkpoint's ``temperature`` (``sg.calibration``; 1 when absent) divides the
+fused logits and the two auxiliary heads' logits before the softmax, for either backend, so a
+confidence threshold means what it says; argmax is unchanged.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from sg.checkpoint import CheckpointError, load_model
+from sg.checkpoint import TEMPERATURE_RANGE, CheckpointError, load_model, temperature_of
 from sg.features import FeatureConfig, encode
 from sg.model import DualStreamGCN
 from sg.skeleton import BodyHandLayout, get_layout
@@ -101,7 +105,8 @@ class Recognizer:
     def __init__(self, model: DualStreamGCN, classes: Sequence[str], *, window: int = 16, stride: int = 8,
                  version: str = "untracked", metadata: dict | None = None,
                  feature_config: FeatureConfig = FeatureConfig(),
-                 weights: UncertaintyWeights = UncertaintyWeights(), backend: str = "torch"):
+                 weights: UncertaintyWeights = UncertaintyWeights(), backend: str = "torch",
+                 temperature: float = 1.0):
         if len(classes) != model.num_classes:
             raise ValueError(f"Recognizer: {len(classes)} class names for a {model.num_classes}-class model")
         self.model = model.eval()
@@ -113,6 +118,11 @@ class Recognizer:
         self.metadata = dict(metadata or {})
         self.feature_config = feature_config
         self.weights = weights
+        t = temperature
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not np.isfinite(t) \
+                or not TEMPERATURE_RANGE[0] <= t <= TEMPERATURE_RANGE[1]:
+            raise ValueError(f"Recognizer: temperature must be a finite number in {list(TEMPERATURE_RANGE)}, got {t!r}")
+        self.temperature = float(t)
         self.backend = resolve_backend(backend)
         self._forward = OnnxForward(self.model, self.window) if self.backend == "onnx" else self.model
 
@@ -127,7 +137,8 @@ class Recognizer:
         except (TypeError, ValueError) as exc:
             raise CheckpointError(f"{path}: field 'feature_config', 'window' or 'stride' is invalid ({exc})") from None
         return cls(model, meta["classes"], window=window, stride=stride, version=meta["weights_sha256"][:12],
-                   metadata=meta, feature_config=features, weights=weights, backend=backend)
+                   metadata=meta, feature_config=features, weights=weights, backend=backend,
+                   temperature=temperature_of(meta, path))
 
     def predict(self, windows: Sequence[Window]) -> list[Prediction]:
         """Classify all windows in one batched forward pass."""
@@ -146,10 +157,13 @@ class Recognizer:
 
     def predict_arrays(self, body: np.ndarray, hands: np.ndarray, face: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Raw pixel arrays (N,T,Jb,3), (N,T,42,3), (N,T,3) -> fused, body, hand softmax (N, K) each."""
+        """Raw pixel arrays (N,T,Jb,3), (N,T,42,3), (N,T,3) -> fused, body, hand softmax (N, K) each
+        (of the logits divided by ``self.temperature``)."""
         with torch.inference_mode():
             feats = encode(torch.from_numpy(np.ascontiguousarray(body, np.float32)),
                            torch.from_numpy(np.ascontiguousarray(hands, np.float32)),
                            torch.from_numpy(np.ascontiguousarray(face, np.float32)), self.layout, self.feature_config)
             logits = self._forward(*feats)
-            return tuple(torch.softmax(x.float(), dim=-1).numpy().astype(np.float32) for x in logits)  # type: ignore[return-value]
+            t = self.temperature
+            return tuple(torch.softmax(x.float() / t, dim=-1).numpy().astype(np.float32)  # type: ignore[return-value]
+                         for x in logits)

@@ -11,6 +11,12 @@ Deterministic for a seed on one machine: batch order and augmentation are drawn 
 generators seeded by (seed, epoch), so resuming from the last epoch checkpoint reproduces an
 uninterrupted run. The output folder holds ``model.safetensors`` (final), ``last.safetensors``
 + ``last.optim.safetensors`` (resume point) and ``history.json``.
+
+Calibration: with validation windows, the end of training fits the fused-logit temperature on
+them (``sg.calibration``; NLL, 15-bin ECE before and after) and stores ``temperature`` and
+``calibration`` in the final checkpoint's metadata, with the reliability diagram
+``reliability.png`` beside it. ``--init CHECKPOINT`` fine-tunes from a checkpoint's weights
+(recorded as ``init_from`` / ``init_weights_sha256``).
 """
 
 from __future__ import annotations
@@ -240,8 +246,10 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     num_classes = len(dataset.classes)
 
     torch.manual_seed(config.seed)
+    init_info: dict = {}
     if init_from is not None:
         init_model, init_meta = load_model(init_from)
+        init_info = {"init_from": str(init_from), "init_weights_sha256": init_meta["weights_sha256"]}
         if list(init_meta["classes"]) != list(dataset.classes):
             raise TrainConfigError(f"init_from {init_from}: classes {init_meta['classes']} differ from the dataset's "
                                    f"{list(dataset.classes)} (expand the heads first, e.g. with sg.adapt)")
@@ -276,6 +284,12 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     }
     if dataset.meta.get("source"):
         base_meta["dataset_source"] = dataset.meta["source"]
+    for key in ("label_rule", "idle_rule", "cut"):
+        if dataset.meta.get(key):
+            base_meta[f"dataset_{key}"] = dataset.meta[key]
+    base_meta.update(init_info)
+    if val is not None and len(val):
+        base_meta["val_subjects"] = sorted(set(val.subject.tolist()))
     base_meta.update(extra_metadata or {})
 
     base_meta = json.loads(json.dumps(base_meta))      # what the file will hold (tuples become lists)
@@ -352,6 +366,14 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     final_meta = dict(base_meta, history=history, epochs_done=config.epochs)
     if val_data is not None:
         final_meta["val_acc"] = evaluate_prepared(model, val_data, layout, config.features, bf16=bf16)
+        from sg.calibration import calibrate_model
+        final_meta.update(calibrate_model(model, val, config.features, diagram=out / "reliability.png",
+                                          title=f"held out {', '.join(sorted(set(val.subject.tolist())))}: "
+                                                f"{len(val)} windows"))
+        if progress:
+            c = final_meta["calibration"]
+            print(f"calibration: temperature {final_meta['temperature']:.3f}, ECE {100 * c['ece_before']:.2f}% -> "
+                  f"{100 * c['ece_after']:.2f}% on {c['windows']} validation windows", file=sys.stderr)
     model.eval()
     final = out / FINAL_NAME
     save_checkpoint(final, model, final_meta)
@@ -390,7 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup-epochs", type=int, default=d.warmup_epochs, help=f"linear lr warm-up (default {d.warmup_epochs})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"seed for init, order and augmentation (default {d.seed})")
     p.add_argument("--freeze-backbone-epochs", type=int, default=0, help="train only the heads for the first N epochs")
-    p.add_argument("--init-from", default=None, help="initialise from this checkpoint (same classes)")
+    p.add_argument("--init", "--init-from", dest="init_from", default=None, metavar="CHECKPOINT",
+                   help="fine-tune: initialise from this checkpoint's weights (same classes; its architecture wins "
+                        "over --config); recorded in the metadata")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                    help="auto: bf16 autocast when the CPU has AMX/AVX512-BF16, else fp32")
     p.add_argument("--threads", type=int, default=0,
@@ -424,16 +448,23 @@ def main(argv: list[str] | None = None) -> int:
                              precision=args.precision, threads=args.threads,
                              classes=_parse_classes(args.classes, dataset), model=model_cfg)
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
-                     progress=not args.quiet, extra_metadata={"dataset_path": str(args.data)},
+                     progress=not args.quiet,
+                     extra_metadata={"dataset_path": str(args.data),
+                                     "command": " ".join(shlex.quote(a) for a in
+                                                         ["python", "-m", "sg.train",
+                                                          *(argv if argv is not None else sys.argv[1:])])},
                      stop_after=args.stop_after)
     except (WindowDatasetError, TrainConfigError, CheckpointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     meta = read_metadata(path)
     last = meta["history"][-1] if meta.get("history") else {}
+    cal = meta.get("calibration", {})
     print(json.dumps({"checkpoint": str(path), "classes": meta["classes"], "epochs_done": meta["epochs_done"],
                       "epochs": config.epochs,
                       "final_train_acc": last.get("train_acc"), "val_acc": meta.get("val_acc"),
+                      "temperature": meta.get("temperature"), "ece_before": cal.get("ece_before"),
+                      "ece_after": cal.get("ece_after"),
                       "weights_sha256": meta["weights_sha256"][:12]}, indent=2))
     return 0
 

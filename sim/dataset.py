@@ -2,14 +2,32 @@
 
     python -m sim.dataset --pool lab --out data/lab.npz
 
-Every (participant, gesture, take) is performed (``sim.motion.gestures.perform``), placed at a
-random distance (1.5-3.5 m), bearing, facing angle, lighting (indoor/outdoor, intensity
-jitter) and sometimes behind an occluding prop, seen by the head camera's detector and pose
-sensor, and cut into 16-frame windows (stride 8) taken only from frames inside the gesture's
-stroke phases (plus a small margin); idle recordings use every frame. No RGB is rendered: boxes
-come from an 80x60 segmentation render on every second frame (a missed detection zeroes that
-frame's confidences) and keypoint visibility from ray casts on every frame. Work is spread
-over processes; the output is identical for a given seed whatever the number of workers.
+Every (participant, gesture, take) is performed (``sim.motion.gestures.perform``) with an idle
+lead-in drawn U(0.5, 3.0) s from the task's seed (exact, not jittered: a live trial's person idles
+for such a lead-in before the gesture), placed at a random distance (1.5-3.5 m), bearing, facing
+angle, lighting (indoor/outdoor, intensity jitter) and sometimes behind an occluding prop, seen by
+the head camera's detector and pose sensor, and cut into 16-frame windows (stride 8) over the
+WHOLE recording: lead-in, onset, stroke, hold, retraction and tail, what the robot sees.
+
+Label rule (``LABEL_RULE``, also stored in the dataset's meta): a gesture take's *gesture span*
+is its ``meta["segments"]`` onset start .. retraction end (a recording file without segments:
+each of its stroke ``phases`` widened by ``phase_margin_s`` on both sides). A window is labelled
+with the take's gesture when at least half of its frames (8 of 16) lie inside the span, else
+``idle`` (the person is idling). Idle takes (and recordings without phases) are idle throughout.
+
+Balance (``IDLE_RULE``): a gesture take's idle windows are subsampled. Transition windows (some
+but fewer than half of their frames in the span: the onset and the tail of the retraction) are
+always kept; of the windows wholly outside the span (lead-in, tail) ``idle_per_take`` (default
+1) are kept, chosen from the task's seed. Idle takes keep every window. The meta records the
+resulting counts (``windows_per_class``, ``idle_windows``).
+
+Each (take, label) part has its own clip id: ``lab01/wave/take3`` holds the take's gesture
+windows and ``lab01/wave/take3#idle`` its idle windows, so clip-level evaluation stays meaningful.
+
+No RGB is rendered: boxes come from an 80x60 segmentation render on every second frame (a
+missed detection zeroes that frame's confidences) and keypoint visibility from ray casts on
+every frame. Work is spread over processes; the output is identical for a given seed whatever
+the number of workers.
 """
 
 from __future__ import annotations
@@ -48,7 +66,9 @@ class DatasetConfig:
     outdoor_fraction: float = 0.5
     light_jitter: float = 0.25
     occluder_fraction: float = 0.25                # takes with a prop between robot and person
-    phase_margin_s: float = 0.2
+    phase_margin_s: float = 0.2                    # widens a recording file's phases when it has no segments
+    idle_per_take: int = 1                         # wholly-idle windows kept per gesture take (see IDLE_RULE)
+    lead_in: tuple[float, float] = (0.5, 3.0)      # seconds of idle before a generated take's onset
     window: int = 16
     stride: int = 8
     layout: str = "hri53"
@@ -67,6 +87,23 @@ class Task:
     seed: int
     pool: str = "lab"
     path: str = ""          # a recording file instead of a generated performance
+    lead_in_s: float = -1.0  # exact idle lead-in of a generated take (< 0: drawn from the seed, see lead_in_of)
+
+
+LABEL_RULE = ("gesture span = meta['segments'] onset start .. retraction end (a recording without segments: each "
+              "stroke phase widened by phase_margin_s); a window takes the gesture's label when at least half of its "
+              "frames lie in the span, else idle; idle takes are idle throughout")
+IDLE_RULE = ("from a gesture take: every transition idle window (0 < frames in span < half) is kept, plus "
+             "idle_per_take of the windows wholly outside the span, chosen from the task's seed; idle takes keep "
+             "every window")
+
+
+def lead_in_of(task: Task, cfg: "DatasetConfig | None" = None) -> float:
+    """The exact lead-in of a generated take: ``task.lead_in_s``, or U(lead_in) from the task's seed."""
+    if task.lead_in_s >= 0:
+        return float(task.lead_in_s)
+    lo, hi = (cfg or DatasetConfig()).lead_in
+    return float(np.random.default_rng([task.seed, 1]).uniform(lo, hi))
 
 
 _WORLDS: dict = {}
@@ -85,36 +122,67 @@ def _world(variant: str, cfg: DatasetConfig):
     return _WORLDS[key]
 
 
-def _recording(task: Task):
+def _recording(task: Task, cfg: DatasetConfig):
     if task.path:
         from sim.motion.recording import load_recording
         return load_recording(task.path)
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
-    return perform(make_pool(task.pool)[task.participant], task.gesture, task.take)
+    return perform(make_pool(task.pool)[task.participant], task.gesture, task.take,
+                   lead_in_s=lead_in_of(task, cfg), jitter_lead_in=False)
 
 
-def frame_spans(rec, margin_s: float) -> list[tuple[int, int]]:
-    """[start, end) frame ranges to window: stroke phases plus a margin; the whole take for idle."""
-    n = int(rec.joints.shape[0])
-    if rec.label == "idle" or len(rec.phases) == 0:
-        return [(0, n)]
-    spans = []
-    for start, end in np.asarray(rec.phases, np.float64):
-        a = max(0, int(np.floor((start - margin_s) * rec.fps)))
-        b = min(n, int(np.ceil((end + margin_s) * rec.fps)) + 1)
-        if spans and a <= spans[-1][1]:
-            spans[-1] = (spans[-1][0], max(b, spans[-1][1]))
-        elif b > a:
-            spans.append((a, b))
-    return spans
+def gesture_spans(rec, margin_s: float) -> list[tuple[float, float]]:
+    """The recording's gesture span(s) in seconds (see ``LABEL_RULE``); empty for idle takes.
+
+    A gesture recording with neither segments nor phases is the gesture throughout."""
+    if rec.label == "idle":
+        return []
+    seg = rec.meta.get("segments") if isinstance(rec.meta, dict) else None
+    if isinstance(seg, dict) and "onset" in seg and "retraction" in seg:
+        return [(float(seg["onset"][0]), float(seg["retraction"][1]))]
+    phases = np.asarray(rec.phases, np.float64).reshape(-1, 2)
+    if len(phases) == 0:   # a gesture recording without phases or segments: the whole take is the gesture
+        return [(0.0, float("inf"))]
+    return [(float(a) - margin_s, float(b) + margin_s) for a, b in phases]
+
+
+def in_span(times: np.ndarray, spans: list[tuple[float, float]]) -> np.ndarray:
+    """Which of ``times`` (seconds) lie inside any [start, end) span."""
+    times = np.asarray(times, np.float64)
+    mask = np.zeros(times.shape, bool)
+    for a, b in spans:
+        mask |= (times >= a - 1e-9) & (times < b - 1e-9)
+    return mask
+
+
+def window_labels(frame_in_span: np.ndarray, T: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per window of ``slice_windows(..., T, stride)``: (is_gesture, frames in span).
+
+    A window is the gesture when at least half of its T frames lie in the span.
+    """
+    f = int(len(frame_in_span))
+    starts = np.arange(0, f - T + 1, stride) if f >= T else np.zeros((0,), np.int64)
+    counts = np.array([int(frame_in_span[s:s + T].sum()) for s in starts], np.int64)
+    return 2 * counts >= T, counts
+
+
+def keep_idle(counts: np.ndarray, is_gesture: np.ndarray, T: int, idle_per_take: int, seed: int) -> np.ndarray:
+    """The idle windows of a gesture take to keep (``IDLE_RULE``): transitions, plus a few wholly idle."""
+    idle = ~is_gesture
+    keep = idle & (counts > 0)
+    outside = np.flatnonzero(idle & (counts == 0))
+    if idle_per_take > 0 and len(outside):
+        pick = np.random.default_rng([seed, 2]).choice(outside, size=min(idle_per_take, len(outside)), replace=False)
+        keep[pick] = True
+    return keep
 
 
 def replay_task(task: Task, cfg: DatasetConfig) -> dict:
     """Replay one recording through the sensors; return its windows (arrays) and provenance."""
     from sim.world import PersonSpec
 
-    rec = _recording(task)
+    rec = _recording(task, cfg)
     rng = np.random.default_rng(task.seed)
     variant = "outdoor" if rng.random() < cfg.outdoor_fraction else "indoor"
     world = _world(variant, cfg)
@@ -134,51 +202,57 @@ def replay_task(task: Task, cfg: DatasetConfig) -> dict:
         world.move_prop(k, x - lateral * np.sin(bearing), y + lateral * np.cos(bearing), bearing + np.pi / 2)
         occluder = _DATASET_PROPS[k]
     layout = LAYOUTS[cfg.layout]
-    spans = frame_spans(rec, cfg.phase_margin_s)
-    wanted = np.zeros(int(rec.joints.shape[0]), bool)
-    for a, b in spans:
-        wanted[a:b] = True
-    # World frame j shows recording time j / world fps; step to each wanted frame in order.
-    n_frames = int(np.floor(rec.duration * world.config.fps + 1e-6))
-    frame_of = np.minimum((np.arange(n_frames) / world.config.fps * rec.fps).round().astype(int), len(wanted) - 1)
-    kps, faces, detected = {}, {}, {}
-    seen, sensed = False, 0
+    fps = world.config.fps
+    # World frame j shows recording time j / world fps; every frame is sensed.
+    n_frames = int(np.floor(rec.duration * fps + 1e-6))
+    spans = gesture_spans(rec, cfg.phase_margin_s)
+    frame_in_span = in_span(np.arange(n_frames) / fps, spans)
+    stub = _FrameStub(0.0, world.config.width, world.config.height)
+    kps, faces, detected = [], [], []
+    seen = False
     for j in range(n_frames):
         if j > 0:
             world.step()
-        if not wanted[frame_of[j]]:
-            continue
         # A segmentation render costs ~3 ms of CPU; between detections the last decision holds.
-        if sensed % cfg.detect_every == 0:
-            world.detector.detect(_FrameStub(world.t, world.config.width, world.config.height))
-            seen = 0 in world.detector.last_boxes
-        sensed += 1
+        if j % cfg.detect_every == 0:
+            stub.t = world.t
+            seen = len(world.detector.detect(stub)) > 0   # one person in the world: any box is theirs
         pose = world.pose_estimator.pose_of(0)
         kp, face = pose.keypoints.copy(), pose.face.copy()
         if not seen:  # no box, no pose: the estimator never ran on this person this frame
             kp[:, 2] = 0.0
             face[2] = 0.0
-        kps[j], faces[j], detected[j] = kp, face, seen
-    body_w, hands_w, face_w = [], [], []
-    for a, b in spans:
-        frames = [j for j in range(n_frames) if a <= frame_of[j] < b]
-        if len(frames) < cfg.window:
-            continue
-        kp = np.stack([kps[j] for j in frames])
-        body, hands = split_wholebody(kp, layout)
-        bw, hw, fw = slice_windows(body, hands, np.stack([faces[j] for j in frames]), cfg.window, cfg.stride)
-        body_w.append(bw)
-        hands_w.append(hw)
-        face_w.append(fw)
+        kps.append(kp)
+        faces.append(face)
+        detected.append(seen)
     jb = layout.body.num_joints
+    if n_frames >= cfg.window:
+        body, hands = split_wholebody(np.stack(kps), layout)
+        bw, hw, fw = slice_windows(body, hands, np.stack(faces), cfg.window, cfg.stride)
+    else:
+        bw = np.zeros((0, cfg.window, jb, 3), np.float32)
+        hw = np.zeros((0, cfg.window, 42, 3), np.float32)
+        fw = np.zeros((0, cfg.window, 3), np.float32)
+    is_gesture, counts = window_labels(frame_in_span, cfg.window, cfg.stride)
+    base = f"{rec.participant}/{rec.label}/take{task.take}" if not task.path else Path(task.path).stem
+    if rec.label == "idle":
+        keep = np.ones(len(bw), bool)
+        labels = np.full(len(bw), "idle", dtype=object)
+        source = {"idle_take": int(len(bw))}
+    else:
+        kept_idle = keep_idle(counts, is_gesture, cfg.window, cfg.idle_per_take, task.seed)
+        keep = is_gesture | kept_idle
+        labels = np.where(is_gesture, rec.label, "idle").astype(object)
+        source = {"transition": int((kept_idle & (counts > 0)).sum()),
+                  "lead_in_tail": int((kept_idle & (counts == 0)).sum()),
+                  "dropped": int((~is_gesture & ~kept_idle).sum())}
+    clips = np.array([base if g or rec.label == "idle" else base + "#idle" for g in is_gesture], dtype=object)
     return dict(
-        body=np.concatenate(body_w) if body_w else np.zeros((0, cfg.window, jb, 3), np.float32),
-        hands=np.concatenate(hands_w) if hands_w else np.zeros((0, cfg.window, 42, 3), np.float32),
-        face=np.concatenate(face_w) if face_w else np.zeros((0, cfg.window, 3), np.float32),
-        label=rec.label, subject=rec.participant,
-        clip=f"{rec.participant}/{rec.label}/take{task.take}" if not task.path else Path(task.path).stem,
+        body=bw[keep], hands=hw[keep], face=fw[keep], labels=labels[keep].astype(str), clips=clips[keep].astype(str),
+        label=rec.label, subject=rec.participant, clip=base, idle_source=source,
+        lead_in_s=(lead_in_of(task, cfg) if not task.path else None),
         placement=dict(distance=distance, bearing=bearing, facing=facing, variant=variant, occluder=occluder),
-        detected=float(np.mean(list(detected.values()))) if detected else 0.0,
+        detected=float(np.mean(detected)) if detected else 0.0,
     )
 
 
@@ -238,16 +312,22 @@ def build(tasks: list[Task], classes: tuple[str, ...], cfg: DatasetConfig = Data
     if not results:
         raise ValueError("sim.dataset: no windows were produced (recordings shorter than a window?)")
     for r in results:
-        if r["label"] not in classes:
-            raise ValueError(f"sim.dataset: recording label {r['label']!r} is not in classes {classes}")
+        for name in sorted(set(r["labels"].tolist()) | {r["label"]}):
+            if name not in classes:
+                raise ValueError(f"sim.dataset: recording {r['clip']}: label {name!r} is not in classes {classes}")
     counts = [len(r["body"]) for r in results]
-    label = np.concatenate([np.full(c, classes.index(r["label"]), np.int64) for r, c in zip(results, counts)])
+    label = np.concatenate([np.array([classes.index(x) for x in r["labels"]], np.int64) for r in results])
+    clip = np.concatenate([r["clips"] for r in results]).astype(str)
+    idle_windows = {key: int(sum(r["idle_source"].get(key, 0) for r in results))
+                    for key in ("idle_take", "transition", "lead_in_tail", "dropped")}
     info = dict(meta or {})
     info.update(
         builder="sim.dataset", config=asdict(cfg), recordings=len(tasks), build_seconds=round(elapsed, 1),
         workers=workers, detected_fraction=float(np.mean([r["detected"] for r in results])),
+        cut="whole recordings", label_rule=LABEL_RULE, idle_rule=IDLE_RULE,
         windows_per_class={c: int((label == k).sum()) for k, c in enumerate(classes)},
-        placements={r["clip"]: r["placement"] for r in results},
+        idle_windows=idle_windows, clips=int(len(np.unique(clip))),
+        placements={r["clip"]: dict(r["placement"], lead_in_s=r["lead_in_s"]) for r in results},
     )
     return WindowDataset(
         body=np.concatenate([r["body"] for r in results]),
@@ -255,7 +335,7 @@ def build(tasks: list[Task], classes: tuple[str, ...], cfg: DatasetConfig = Data
         face=np.concatenate([r["face"] for r in results]),
         label=label,
         subject=np.concatenate([np.full(c, r["subject"]) for r, c in zip(results, counts)]).astype(str),
-        clip=np.concatenate([np.full(c, r["clip"]) for r, c in zip(results, counts)]).astype(str),
+        clip=clip,
         classes=tuple(classes),
         image_size=(640, 480),
         meta=info,
@@ -271,7 +351,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--classes", default="all", choices=("all", "original"),
                    help="gestures to perform: all 10, or the original 7 (default: all)")
     p.add_argument("--takes", type=int, default=12,
-                   help="takes per participant and gesture (default 12: lab pool 9861 windows for 10 classes, 7487 for 7)")
+                   help="takes per participant and gesture (default 12)")
     p.add_argument("--participants", type=int, default=None, help="use only the first N participants of the pool")
     p.add_argument("--recordings", type=Path, default=None,
                    help="instead of generating, replay every sg-recording/1 .npz under this folder")
@@ -280,12 +360,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"),
                    help="rendered: RTMW-like noise and occlusion; ground-truth: exact keypoints, full confidence")
     p.add_argument("--layout", default="hri53", choices=sorted(LAYOUTS), help="skeleton layout of the windows")
+    p.add_argument("--idle-per-take", type=int, default=DatasetConfig.idle_per_take,
+                   help="windows wholly outside a gesture take's span kept as idle (default 1; transitions are "
+                        "always kept)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = p.parse_args(argv)
     if args.takes < 1:
         p.error("--takes must be >= 1")
+    if args.idle_per_take < 0:
+        p.error("--idle-per-take must be >= 0")
     classes = ALL_CLASSES if args.classes == "all" else ORIGINAL_CLASSES
-    cfg = DatasetConfig(sensing=args.sensing, layout=args.layout)
+    cfg = DatasetConfig(sensing=args.sensing, layout=args.layout, idle_per_take=args.idle_per_take)
     if args.recordings is not None:
         files = sorted(args.recordings.rglob("*.npz"))
         if not files:
@@ -299,7 +384,8 @@ def main(argv: list[str] | None = None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     ds.save(args.out)
     print(f"wrote {args.out}: {len(ds.label)} windows from {len(tasks)} recordings in "
-          f"{ds.meta['build_seconds']} s; per class {ds.meta['windows_per_class']}")
+          f"{ds.meta['build_seconds']} s; per class {ds.meta['windows_per_class']}; idle windows by source "
+          f"{ds.meta['idle_windows']}")
 
 
 if __name__ == "__main__":

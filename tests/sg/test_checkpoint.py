@@ -83,3 +83,27 @@ def test_metadata_mismatching_weights_is_refused(tmp_path):
         load_model(path)
     with pytest.raises(CheckpointError, match="JSON"):
         save_checkpoint(tmp_path / "x.safetensors", model, {"bad": object()})
+
+
+@pytest.mark.parametrize("bad", ["1.5", None, True, float("nan"), float("inf"), 0.0, -2.0, 1e6, [1.0]])
+def test_invalid_temperature_is_refused_naming_file_and_field(tmp_path, bad):
+    from sg.recognizer import Recognizer
+
+    torch.manual_seed(0)
+    model = DualStreamGCN(ModelConfig.small(), 3)
+    path = tmp_path / "t.safetensors"
+    save_checkpoint(path, model, {"classes": ["come", "wave", "stop"], "layout": "hri53",
+                                  "model_config": model.config.to_dict(), "temperature": bad})
+    for load in (load_checkpoint, load_model, Recognizer.from_checkpoint):
+        with pytest.raises(CheckpointError, match=r"t\.safetensors.*'temperature'"):
+            load(path)
+
+
+def test_temperature_defaults_to_one_and_valid_values_load(tmp_path):
+    from sg.checkpoint import temperature_of
+
+    path = tmp_path / "m.safetensors"
+    _save(path)
+    assert temperature_of(read_metadata(path), path) == 1.0
+    assert temperature_of({"temperature": 2}, path) == 2.0
+    assert temperature_of({"temperature": 0.5}, path) == 0.5

@@ -87,3 +87,27 @@ def test_cli_scores_a_checkpoint(small, tmp_path, capsys):
     assert "| Clean |" in capsys.readouterr().out
     assert json.loads((tmp_path / "ev" / "eval.json").read_text())["result"]["n"] == len(small)
     assert main(["--data", str(tmp_path / "w.npz"), "--out", str(tmp_path / "ev2")]) == 2
+
+
+def test_cli_reports_calibration_with_the_checkpoint_temperature(small, tmp_path, capsys):
+    torch.manual_seed(0)
+    model = DualStreamGCN(ModelConfig.small(), 3)
+    for h in model.heads():
+        torch.nn.init.normal_(h.weight, std=3.0)
+    small.save(tmp_path / "w.npz")
+    reports = {}
+    for t in (1.0, 3.0):
+        ckpt = tmp_path / f"m{t}.safetensors"
+        save_checkpoint(ckpt, model, {"classes": list(small.classes), "layout": "hri53",
+                                      "model_config": model.config.to_dict(), "temperature": t})
+        out = tmp_path / f"ev{t}"
+        assert main(["--data", str(tmp_path / "w.npz"), "--out", str(out), "--checkpoint", str(ckpt),
+                     "--realizations", "1"]) == 0
+        assert "ECE" in capsys.readouterr().out and "ECE" in (out / "eval.md").read_text()
+        assert (out / "reliability.png").read_bytes()[:4] == b"\x89PNG"
+        reports[t] = json.loads((out / "eval.json").read_text())["calibration"]
+    a, b = reports[1.0], reports[3.0]
+    assert a["temperature"] == 1.0 and b["temperature"] == 3.0
+    assert a["ece"] == a["ece_uncalibrated"] == b["ece_uncalibrated"]
+    assert b["mean_confidence"] < a["mean_confidence"]
+    assert sum(b["reliability"]["count"]) == len(small)

@@ -90,3 +90,36 @@ def test_onnx_backend_matches_torch(recognizer):
         assert abs(a.u - b.u) < 1e-4
     with pytest.raises(ValueError, match="backend"):
         Recognizer(recognizer.model, recognizer.classes, backend="tensorrt")
+
+
+def _with_temperature(tmp_path, recognizer, t, name="t.safetensors"):
+    meta = {k: v for k, v in recognizer.metadata.items() if k not in ("format", "weights_sha256")}
+    path = tmp_path / name
+    save_checkpoint(path, recognizer.model, dict(meta, temperature=t))
+    return path
+
+
+@pytest.mark.parametrize("backend", ["torch", "onnx"])
+def test_checkpoint_temperature_softens_probabilities_and_keeps_argmax(recognizer, tmp_path, backend):
+    if backend == "onnx":
+        pytest.importorskip("onnxruntime")
+    assert recognizer.temperature == 1.0     # no 'temperature' in the metadata: T = 1
+    windows = [_window(i, i) for i in range(4)]
+    base = recognizer.predict(windows)
+    hot = Recognizer.from_checkpoint(_with_temperature(tmp_path, recognizer, 4.0), backend=backend)
+    assert hot.temperature == 4.0 and hot.backend == backend
+    soft = hot.predict(windows)
+    for a, b in zip(base, soft):
+        for pa, pb in ((a.fused, b.fused), (a.body, b.body), (a.hand, b.hand)):   # all three heads
+            assert int(pa.argmax()) == int(pb.argmax())
+            assert pb.max() < pa.max()
+            # exactly softmax(log p / T): the logits divided by T
+            expected = np.exp(np.log(pa.astype(np.float64)) / 4.0)
+            np.testing.assert_allclose(pb, expected / expected.sum(), rtol=2e-3, atol=1e-5)
+        assert b.label == a.label
+
+
+def test_recognizer_refuses_a_bad_temperature_argument(recognizer):
+    for bad in (0.0, -1.0, float("nan"), "2"):
+        with pytest.raises(ValueError, match="temperature"):
+            Recognizer(recognizer.model, recognizer.classes, temperature=bad)

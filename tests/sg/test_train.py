@@ -143,3 +143,34 @@ def test_cli(data, tmp_path, capsys):
     (tmp_path / "broken.npz").write_bytes(b"not a zip")
     assert main(["--data", str(tmp_path / "broken.npz"), "--out", str(tmp_path / "r2"), "--quiet"]) == 2
     assert "broken.npz" in capsys.readouterr().err
+
+
+def test_validation_fits_and_stores_a_temperature_and_init_is_recorded(data, tmp_path):
+    train_ds, val_ds = data
+    first = train(train_ds.subset(np.arange(0, len(train_ds), 3)), _cfg(epochs=1), tmp_path / "a", val=val_ds,
+                  progress=False)
+    meta = read_metadata(first)
+    t, cal = meta["temperature"], meta["calibration"]
+    assert 0.05 <= t <= 20 and cal["val_subjects"] == [HELD_OUT] and cal["windows"] == len(val_ds)
+    assert cal["bins"] == 15 and 0 <= cal["ece_after"] <= 1 and cal["ece_after"] <= cal["ece_before"] + 1e-9
+    assert cal["nll_after"] <= cal["nll_before"] + 1e-9
+    assert meta["val_subjects"] == [HELD_OUT] and (tmp_path / "a" / "reliability.png").is_file()
+    # fine-tuning from it: the initial weights are recorded
+    second = train(train_ds.subset(np.arange(1, len(train_ds), 3)), _cfg(epochs=1), tmp_path / "b", init_from=first,
+                   progress=False)
+    m2 = read_metadata(second)
+    assert m2["init_from"] == str(first) and m2["init_weights_sha256"] == meta["weights_sha256"]
+    assert "temperature" not in m2   # no validation windows, no calibration: T = 1
+
+
+def test_cli_init_option(data, tmp_path, capsys):
+    train_ds, val_ds = data
+    WindowDataset.concat([train_ds.subset(np.arange(48)), val_ds.subset(np.arange(24))]).save(tmp_path / "w.npz")
+    args = ["--data", str(tmp_path / "w.npz"), "--config", "small", "--epochs", "1", "--batch-size", "16", "--quiet",
+            "--precision", "fp32", "--threads", "1", "--val-subjects", HELD_OUT]
+    assert main(args + ["--out", str(tmp_path / "r1")]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert first["temperature"] is not None and first["ece_after"] is not None
+    assert main(args + ["--out", str(tmp_path / "r2"), "--init", first["checkpoint"]]) == 0
+    meta = read_metadata(json.loads(capsys.readouterr().out)["checkpoint"])
+    assert meta["init_from"] == first["checkpoint"] and "--init" in meta["command"]
