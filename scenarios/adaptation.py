@@ -298,7 +298,7 @@ def ground_truth_of(config: "AdaptationProtocolConfig", sessions: Sequence[Sessi
 
 def build_test_set(config: AdaptationProtocolConfig, progress: bool = True) -> WindowDataset:
     """Held-out 10-class windows of the adapt pool: takes after the deployment takes, or test-only participants."""
-    from sim.dataset import DatasetConfig, build, make_tasks
+    from sim.dataset import IDLE_CLIP_SUFFIX, DatasetConfig, build, make_tasks
 
     if config.test_participants:
         first = config.participants - config.test_participants
@@ -310,8 +310,10 @@ def build_test_set(config: AdaptationProtocolConfig, progress: bool = True) -> W
                            config.participants)
         tasks = [t for t in tasks if t.take >= config.deploy_takes]
         role = f"takes {config.deploy_takes}.. of the deployed participants"
-    return build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers, progress=progress,
+    data = build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers, progress=progress,
                  meta={"pool": "adapt", "role": "P4 held-out test: " + role})
+    # A test clip is one gesture performance: the idle lead-in and tail of a gesture take are not part of it.
+    return data.subset(np.array([not str(c).endswith(IDLE_CLIP_SUFFIX) for c in data.clip]))
 
 
 def pseudo_clip_counts(pseudo: WindowDataset) -> dict[str, int]:

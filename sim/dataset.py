@@ -51,6 +51,9 @@ from sg.skeleton import LAYOUTS, split_wholebody  # noqa: E402
 from sg.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
 from sg.windows import WindowDataset, slice_windows  # noqa: E402
 
+# The clip id suffix of a gesture take's idle windows (its lead-in, tail and transitions).
+IDLE_CLIP_SUFFIX = "#idle"
+
 # Prop slots every dataset world has; parked out of sight unless a take draws an occluder.
 _DATASET_PROPS = ("table", "pillar", "screen")
 _PARKED = (-30.0, 0.0)
@@ -246,7 +249,7 @@ def replay_task(task: Task, cfg: DatasetConfig) -> dict:
         source = {"transition": int((kept_idle & (counts > 0)).sum()),
                   "lead_in_tail": int((kept_idle & (counts == 0)).sum()),
                   "dropped": int((~is_gesture & ~kept_idle).sum())}
-    clips = np.array([base if g or rec.label == "idle" else base + "#idle" for g in is_gesture], dtype=object)
+    clips = np.array([base if g or rec.label == "idle" else base + IDLE_CLIP_SUFFIX for g in is_gesture], dtype=object)
     return dict(
         body=bw[keep], hands=hw[keep], face=fw[keep], labels=labels[keep].astype(str), clips=clips[keep].astype(str),
         label=rec.label, subject=rec.participant, clip=base, idle_source=source,
