@@ -5,7 +5,8 @@ Rules (paper §3.2, Table 7; PROTOCOLS.md "Controller"):
 - at most one action per cooldown (5 s), except HALT, which is never delayed;
 - an approach never ends closer than 1.0 m, and never starts while stop is in force;
 - idle and scratch_head engage only a person whose face is present, and (beyond the paper) only
-  after ``engage_dwell_s`` (3.5 s) of continuous confident, facing non-interaction: a person who
+  after ``engage_dwell_s`` (3.5 s) of continuous facing non-interaction (from the first confident
+  reading; every reading since has a face-gated top class, the last one confident): a person who
   idles before gesturing (every live trial starts with a lead-in of up to 3 s, as people wait for
   their cue) is not walked up to before the gesture comes. ``policies/params/paper.json`` keeps
   the paper's rule (no dwell);
@@ -240,8 +241,12 @@ class ConservativePolicy:
                 self._latest_confident[p.track_id] = label
                 if label == STOP:
                     self._last_stop_t = max(self._last_stop_t, now)
-            if reading.confident and label in self.params.face_gated_classes:
-                self._engage_since.setdefault(p.track_id, now)
+            # The engage dwell counts continuous non-interaction: it starts at a confident face-gated
+            # reading and ends at any reading whose top class is something else (confident or not),
+            # so an uncertain window of idling does not restart it, and a faint stop always does.
+            if label in self.params.face_gated_classes:
+                if reading.confident:
+                    self._engage_since.setdefault(p.track_id, now)
             else:
                 self._engage_since.pop(p.track_id, None)
         for p in obs.people:

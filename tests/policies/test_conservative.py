@@ -156,15 +156,23 @@ def test_idle_engages_only_after_the_dwell_of_continuous_facing_non_interaction(
     assert acted and acted[0] >= 2.5 and decisions[acted[0]].behavior == Behavior.APPROACH
 
 
-@pytest.mark.parametrize("interruption", ["unconfident", "face_lost", "other_gesture"])
+@pytest.mark.parametrize("interruption", ["face_lost", "other_gesture", "faint_stop"])
 def test_an_interrupted_idle_restarts_the_dwell(interruption):
     policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0))
     assert _decide(policy, 0.0, "idle", 0.9) is None
-    label, p, face = {"unconfident": ("idle", 0.5, True), "face_lost": ("idle", 0.9, False),
-                      "other_gesture": ("phone_call", 0.6, True)}[interruption]
+    label, p, face = {"face_lost": ("idle", 0.9, False), "other_gesture": ("phone_call", 0.6, True),
+                      "faint_stop": ("stop", 0.4, True)}[interruption]
     assert _decide(policy, 0.6, label, p, face=face) is None
     assert _decide(policy, 1.2, "idle", 0.9) is None       # 1.2 s after the first idle, but the run restarted
     assert _decide(policy, 2.2, "idle", 0.9).behavior == Behavior.APPROACH
+
+
+def test_an_uncertain_window_of_idling_keeps_the_dwell_but_is_never_acted_on():
+    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0))
+    assert _decide(policy, 0.0, "idle", 0.9) is None
+    assert _decide(policy, 0.6, "idle", 0.5) is None
+    assert _decide(policy, 1.1, "scratch_head", 0.6) is None   # dwell reached, but below the threshold
+    assert _decide(policy, 1.2, "idle", 0.9).behavior == Behavior.APPROACH
 
 
 def test_the_uncertainty_score_never_changes_a_decision():
