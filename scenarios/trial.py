@@ -33,7 +33,9 @@ class TrialConfig:
 
     distance_range_m: tuple[float, float] = (2.0, 2.5)  # participant placement, robot base to person
     lead_in_range_s: tuple[float, float] = (0.5, 3.0)   # idle before the gesture, drawn per generated trial
-    decision_timeout_s: float = 1.5   # after the stroke ends, how long to wait for a first action
+    # After the stroke ends, how long to wait for a first action: the participant keeps standing
+    # there, and engaging a facing, idling person takes the policy's engage dwell (3.5 s).
+    decision_timeout_s: float = 3.0
     action_timeout_s: float = 12.0    # after the first action, how long it may take to finish
     settle_s: float = 0.2             # observe a little after the behaviour finished
     max_duration_s: float = 30.0      # hard limit of one trial, sim seconds
