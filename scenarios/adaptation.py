@@ -39,10 +39,11 @@ from typing import Sequence
 
 import numpy as np
 
-from scenarios.greeter import DEFAULT_CHECKPOINT, ProtocolError, machine_description, trial_seed
+from scenarios.greeter import ProtocolError, machine_description, trial_seed
 from scenarios.report import RunFolder
 from scenarios.trial import CheckpointMissing, load_recognizer, make_closed_loop
 from sg.adapt import AdaptConfig, AdaptationError, adapt, clip_metrics, format_gate, window_probabilities
+from sg.assets import BASE7_CHECKPOINT, DEFAULT_CHECKPOINT
 from sg.checkpoint import load_model
 from sg.labeling.base import MIN_CLIP_S, label_store
 from sg.labeling.oracle import GroundTruth, OracleConfig, OracleLabeler
@@ -520,7 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The CLI of the adaptation protocol."""
     p = argparse.ArgumentParser(prog="python -m scenarios.adaptation", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--base", default="assets/models/base7.safetensors",
+    p.add_argument("--base", default=BASE7_CHECKPOINT,
                    help="the deployed 7-class checkpoint (python -m sg.train on the lab pool's 7 classes)")
     p.add_argument("--rehearsal", default="data/lab.npz",
                    help="original human-labelled windows (python -m sim.dataset --pool lab --out data/lab.npz); only "

@@ -25,12 +25,12 @@ import numpy as np
 
 from scenarios.metrics import TrialRecord, score_trial
 from scenarios.report import RunFolder, format_table5
+from sg.assets import DEFAULT_CHECKPOINT
 from sg.io import atomic_write_text
 from scenarios.trial import (CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, gesture_onset, lead_in,
                              load_recognizer, make_closed_loop, stroke_span)
 from sg.types import ALL_CLASSES
 
-DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
 
 
 class ProtocolError(ValueError):

@@ -21,10 +21,11 @@ from typing import Sequence
 
 import numpy as np
 
-from scenarios.greeter import DEFAULT_CHECKPOINT, ProtocolError, machine_description, trial_seed
+from scenarios.greeter import ProtocolError, machine_description, trial_seed
 from scenarios.report import RunFolder, atomic_write_json
 from sg.io import atomic_write_text
 from scenarios.trial import CheckpointMissing, ClosedLoop, load_recognizer, make_closed_loop
+from sg.assets import DEFAULT_CHECKPOINT
 from sg.types import Command
 
 # Paper Table 3 (NVIDIA Jetson Thor, TensorRT FP16 for detection and pose), milliseconds.

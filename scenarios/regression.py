@@ -15,12 +15,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
-from scenarios.greeter import DEFAULT_CHECKPOINT, GreeterConfig, ProtocolError, run_protocol
+from scenarios.greeter import GreeterConfig, ProtocolError, run_protocol
 from scenarios.report import atomic_write_json
 from scenarios.trial import CheckpointMissing
+from sg.assets import ASSETS, DEFAULT_CHECKPOINT
 from sg.types import ALL_CLASSES
 
-BASELINE_PATH = Path("assets/baselines/greeter_ci.json")
+BASELINE_PATH = ASSETS / "baselines" / "greeter_ci.json"
 BASELINE_FORMAT = "sg-greeter-baseline/1"
 
 # The reduced protocol. Changing it invalidates the baseline (checked by comparing configs).

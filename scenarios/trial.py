@@ -243,13 +243,14 @@ def load_recognizer(path: str, backend: str = "torch"):
     """The recognizer from ``path`` (backend torch, onnx or auto), or a CheckpointMissing that says what to do."""
     from pathlib import Path
 
+    from sg.assets import DEFAULT_CHECKPOINT
     from sg.recognizer import Recognizer
 
     p = Path(path)
     if not p.is_file():
         raise CheckpointMissing(
-            f"checkpoint {p}: file not found. The shipped default model lives at "
-            "assets/models/default.safetensors (with its .json metadata); pass --checkpoint PATH to use another.")
+            f"checkpoint {p}: file not found. The shipped default model is {DEFAULT_CHECKPOINT}; "
+            "pass --checkpoint PATH to use another.")
     try:
         return Recognizer.from_checkpoint(p, backend=backend)
     except ValueError as e:  # CheckpointError and friends already name the file and field

@@ -35,6 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
+from sg.assets import DEFAULT_CHECKPOINT
 from sg.io import atomic_write_text
 from sg.loop import GreeterLoop, LoopStep
 from sg.types import Command
@@ -42,7 +43,6 @@ from sg.types import Command
 log = logging.getLogger("sg.deploy")
 
 DEFAULT_POLICY = "policies.conservative:ConservativePolicy"
-DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
 FRAME_COLUMNS = ("index", "t", "tracks", "predictions", "detection", "tracking", "pose", "recognition", "selection",
                  "controller", "total")
 COMMAND_COLUMNS = ("t", "behavior", "track_id", "target_distance", "stop_at", "reason")

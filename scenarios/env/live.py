@@ -15,7 +15,7 @@ import numpy as np
 from scenarios.env.session import TrialInfo
 from sg.types import ALL_CLASSES
 
-DEFAULT_CHECKPOINT = "assets/models/default.safetensors"
+from sg.assets import DEFAULT_CHECKPOINT
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sg.assets import DEFAULT_CHECKPOINT
 from sg.io import atomic_output
 
 FORMAT = "sg-traces/2"
@@ -447,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="trial seed (placement, sensor noise), as scenarios.greeter --seed")
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="rendered camera perception, or exact keypoints (separates recognizer from perception errors)")
-    p.add_argument("--checkpoint", default="assets/models/default.safetensors", help="recognizer checkpoint")
+    p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
     p.add_argument("--workers", type=int, default=1, help="processes recording trials in parallel (same output for any N)")
     return p
 
