@@ -1,6 +1,5 @@
 """Checkpoints: round trip, refusal of tampered / truncated / foreign-layout / non-sg files."""
 
-import json
 
 import pytest
 import torch

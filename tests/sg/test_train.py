@@ -9,7 +9,7 @@ import torch
 
 from sg.bench import synthetic_dataset
 from sg.checkpoint import load_checkpoint, load_model, read_metadata
-from sg.evaluate import evaluate_model, predict_dataset
+from sg.evaluate import predict_dataset
 from sg.losses import consistency_loss, consistency_ramp, supervised_loss, total_loss
 from sg.model import DualStreamGCN, ModelConfig
 from sg.train import TrainConfig, TrainConfigError, main, train

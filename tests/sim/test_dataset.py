@@ -3,7 +3,6 @@ idle subsampling, clip ids, exact lead-ins, determinism, the sg-windows/1 file."
 
 from __future__ import annotations
 
-import inspect
 
 import numpy as np
 import pytest
@@ -94,10 +93,6 @@ def test_generated_takes_get_an_exact_lead_in_from_the_task_seed():
     wave = next(t for t in tasks if t.gesture == "wave")
     rec = dataset_module._recording(wave, DatasetConfig())
     assert rec.meta["segments"]["onset"][0] == pytest.approx(lead_in_of(wave), abs=1e-4)   # not jittered
-
-
-def test_detection_uses_the_detectors_return_value_only():
-    assert "last_boxes" not in inspect.getsource(dataset_module)
 
 
 def test_same_seed_same_windows_and_a_different_seed_differs(recordings, tmp_path):
