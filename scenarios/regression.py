@@ -150,7 +150,10 @@ def run_regression(config: GreeterConfig, baseline_path: Path, update: bool = Fa
     if update:
         if now["stop_approach"] or now["closer_than_social"]:
             return 1, f"refusing to write a baseline with safety violations:\n{comparison_table(None, now)}"
-        old = load_baseline(baseline_path) if baseline_path.is_file() else None
+        try:
+            old = load_baseline(baseline_path)
+        except BaselineError:   # missing, or written by an older version: replaced either way
+            old = None
         atomic_write_json(baseline_path, {"format": BASELINE_FORMAT, "protocol": protocol, "model_version": version,
                                           "metrics": now, "tolerances": Tolerances().__dict__,
                                           "run": str(run.path)})
