@@ -11,13 +11,6 @@ from sg.calibration import (calibrate_logits, expected_calibration_error, fit_te
                             reliability_diagram, softmax)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 def _synthetic(true_t: float, n: int = 4000, k: int = 6, seed: int = 0):
     """Logits whose labels are drawn from softmax(logits / true_t): the calibrated temperature is true_t."""

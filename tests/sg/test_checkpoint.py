@@ -8,14 +8,6 @@ from sg.checkpoint import CheckpointError, load_checkpoint, load_model, read_met
 from sg.model import DualStreamGCN, ModelConfig
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Single-threaded torch: faster and steadier on a shared 2-core machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 def _save(path, layout="hri53"):
     torch.manual_seed(0)

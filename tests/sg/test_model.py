@@ -8,14 +8,6 @@ from sg.model import DualStreamGCN, ModelConfig, ModelConfigError, adjacency, co
 from sg.skeleton import HRI_LAYOUT, NTU_LAYOUT
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Single-threaded torch: faster and steadier on a shared 2-core machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 def test_paper_config_has_about_1_3m_parameters_and_right_shapes():
     torch.manual_seed(0)

@@ -10,14 +10,6 @@ from sg.recognizer import Recognizer, RecognizerInputError
 from sg.types import ORIGINAL_CLASSES, Window
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Single-threaded torch: faster and steadier on a shared 2-core machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 @pytest.fixture()
 def recognizer(tmp_path):
