@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from sg.loop import GreeterLoop
-from sg.types import ALL_CLASSES, Detections, PersonPose
+from sg.types import Detections, PersonPose
 
 ROOT = Path(__file__).resolve().parents[1]
 N_FRAMES = 24
@@ -49,21 +49,6 @@ class _FixedPose:
             kp[:, 2] = 0.9
             out.append(PersonPose(track.track_id, kp, np.array([0.0, 0.0, 0.95], np.float32), track.xyxy))
         return out
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    import torch
-
-    from sg.checkpoint import save_checkpoint
-    from sg.model import DualStreamGCN, ModelConfig
-
-    torch.manual_seed(0)
-    config = ModelConfig.small()
-    path = tmp_path_factory.mktemp("ckpt") / "small.safetensors"
-    save_checkpoint(path, DualStreamGCN(config, len(ALL_CLASSES)),
-                    {"classes": list(ALL_CLASSES), "layout": config.layout, "model_config": config.to_dict()})
-    return path
 
 
 @pytest.fixture(scope="module")

@@ -4,25 +4,10 @@ import csv
 from pathlib import Path
 
 import pytest
-import torch
 
 from scenarios.greeter import GreeterConfig, main, run_protocol
-from sg.checkpoint import save_checkpoint
-from sg.model import DualStreamGCN, ModelConfig
-from sg.types import ALL_CLASSES
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """A randomly initialised small recognizer (plumbing only; never committed)."""
-    torch.manual_seed(0)
-    cfg = ModelConfig.small()
-    path = tmp_path_factory.mktemp("ckpt") / "random.safetensors"
-    save_checkpoint(path, DualStreamGCN(cfg, len(ALL_CLASSES)),
-                    {"classes": list(ALL_CLASSES), "layout": cfg.layout, "model_config": cfg.to_dict()})
-    return str(path)
 
 
 def _rows(run_dir: Path):

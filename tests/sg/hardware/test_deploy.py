@@ -13,24 +13,8 @@ import pytest
 pytest.importorskip("onnxruntime")
 
 from sg.deploy import DeployError, main, resolve_policy  # noqa: E402
-from sg.types import ALL_CLASSES  # noqa: E402
 
 N_FRAMES = 40
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    import torch
-
-    from sg.checkpoint import save_checkpoint
-    from sg.model import DualStreamGCN, ModelConfig
-
-    torch.manual_seed(0)
-    config = ModelConfig.small()
-    path = tmp_path_factory.mktemp("ckpt") / "small.safetensors"
-    save_checkpoint(path, DualStreamGCN(config, len(ALL_CLASSES)),
-                    {"classes": list(ALL_CLASSES), "layout": config.layout, "model_config": config.to_dict()})
-    return path
 
 
 @pytest.fixture(scope="module")
