@@ -1,5 +1,5 @@
-"""Greeter behaviour policies (each implements ``sg.control.Policy``)."""
+"""Greeter controller parameter files (``params/*.json``, loaded by ``sg.control.conservative.ConservativeParams``)."""
 
-from policies.conservative import ConservativeParams, ConservativeParamsError, ConservativePolicy
+from pathlib import Path
 
-__all__ = ["ConservativeParams", "ConservativeParamsError", "ConservativePolicy"]
+PARAMS_DIR = Path(__file__).resolve().parent / "params"

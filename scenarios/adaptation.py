@@ -12,7 +12,7 @@
    with boundary jitter and 5.6% wrong labels; clips under 3 s are dropped.
 3. Verification: the automatic reviewer rejects labels that disagree with the ground truth
    (at ``--reviewer-accuracy``).
-4. Adaptation: ``sg.adapt`` expands 7 -> 10, fine-tunes on a class-balanced rehearsal memory of
+4. Adaptation: ``sg.adaptation.adapt`` expands 7 -> 10, fine-tunes on a class-balanced rehearsal memory of
    the original lab windows (``--rehearsal-clips`` per class) plus the verified pseudo-labelled
    windows, and gates the candidate on held-out clips of both.
 5. Test: base and fine-tuned model on the held-out 10-class test set (other takes of the adapt
@@ -39,21 +39,24 @@ from typing import Sequence
 
 import numpy as np
 
-from scenarios.greeter import ProtocolError, machine_description, trial_seed
+from scenarios.greeter import ProtocolError, trial_seed
+from sg.core.machine import describe_machine
 from scenarios.report import RunFolder
-from scenarios.trial import CheckpointMissing, load_recognizer, make_closed_loop
-from sg.adapt import AdaptConfig, AdaptationError, adapt, clip_metrics, format_gate, window_probabilities
-from sg.assets import BASE7_CHECKPOINT, DEFAULT_CHECKPOINT
-from sg.checkpoint import load_model
-from sg.labeling.base import MIN_CLIP_S, label_store
-from sg.labeling.oracle import GroundTruth, OracleConfig, OracleLabeler
-from sg.labeling.review import AutoReviewer
-from sg.segments.dataset import verified_windows
-from sg.segments.miner import SegmentMiner
-from sg.segments.store import SegmentStore, SegmentStoreError, atomic_write_bytes
-from sg.train import FINAL_NAME, TrainConfigError, select_classes
-from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
-from sg.windows import WindowDataset, WindowDatasetError
+from scenarios.trial import make_closed_loop
+from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sg.adaptation.adapt import AdaptConfig, AdaptationError, adapt, clip_metrics, format_gate, window_probabilities
+from sg.core.assets import BASE7_CHECKPOINT, DEFAULT_CHECKPOINT
+from sg.recognition.checkpoint import load_model
+from sg.adaptation.labeling.base import MIN_CLIP_S, label_store
+from sg.adaptation.labeling.oracle import GroundTruth, OracleConfig, OracleLabeler
+from sg.adaptation.labeling.review import AutoReviewer
+from sg.adaptation.segments.dataset import verified_windows
+from sg.adaptation.segments.miner import SegmentMiner
+from sg.adaptation.segments.store import SegmentStore, SegmentStoreError
+from sg.core.io import atomic_write_bytes
+from sg.recognition.train import FINAL_NAME, TrainConfigError, select_classes
+from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES
+from sg.recognition.windows import WindowDataset, WindowDatasetError
 
 # Paper Table 4 (real robot, 5 held-out subjects) and §4.3 counts: reference only, never copied into a result.
 PAPER_TABLE4 = {
@@ -231,7 +234,7 @@ class HoldPosition:
 
 def _run_session(session: Session) -> dict:
     """Replay one session through the robot's loop: camera -> perception -> miner (the robot holds position)."""
-    from sg.loop import GreeterLoop
+    from sg.runtime.loop import GreeterLoop
     from sim.motion.participants import make_pool
     from sim.world import PersonSpec
 
@@ -363,7 +366,7 @@ def format_table4(results: dict) -> str:
 
 
 def _epoch_seconds(work_dir: Path) -> float:
-    """Seconds of every fine-tuning epoch recorded in sg.train's history (0 when there is none)."""
+    """Seconds of every fine-tuning epoch recorded in sg.recognition.train's history (0 when there is none)."""
     try:
         return float(sum(h.get("seconds", 0.0) for h in json.loads((work_dir / "history.json").read_text())))
     except (OSError, json.JSONDecodeError, TypeError, AttributeError):
@@ -421,7 +424,7 @@ def run(config: AdaptationProtocolConfig, progress: bool = True, resume: str | o
         raise ProtocolError(f"--rehearsal {config.rehearsal}: {e}") from None
     if resume is None:
         folder = RunFolder(config.out, "adaptation").path
-        atomic_write_bytes(folder / "config.json", json.dumps({**asdict(config), "machine": machine_description(),
+        atomic_write_bytes(folder / "config.json", json.dumps({**asdict(config), "machine": describe_machine(),
                                                                "command": " ".join(sys.argv)}, indent=1).encode())
     else:
         folder = resume_folder(config, resume)
@@ -484,7 +487,7 @@ def run(config: AdaptationProtocolConfig, progress: bool = True, resume: str | o
     test_res["fine_tuned_installable"] = checkpoint is not None
     results = {
         "config": asdict(config),
-        "machine": machine_description(),
+        "machine": describe_machine(),
         "counts": {"sessions": len(rows), "session_seconds": round(sum(r["duration_s"] for r in rows), 1),
                    "segments": n_segments, "clips_proposed": len(labels), "clips_kept": sum(r.kept for r in labels),
                    "labels_rejected": sum(r.decision == "reject" for r in labels),
@@ -522,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m scenarios.adaptation", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--base", default=BASE7_CHECKPOINT,
-                   help="the deployed 7-class checkpoint (python -m sg.train on the lab pool's 7 classes)")
+                   help="the deployed 7-class checkpoint (python -m sg.recognition.train on the lab pool's 7 classes)")
     p.add_argument("--rehearsal", default="data/lab.npz",
                    help="original human-labelled windows (python -m sim.dataset --pool lab --out data/lab.npz); only "
                         "the base model's classes are used")

@@ -12,7 +12,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
 import sys
 import time
 import traceback
@@ -25,11 +24,12 @@ import numpy as np
 
 from scenarios.metrics import TrialRecord, score_trial
 from scenarios.report import RunFolder, format_table5
-from sg.assets import DEFAULT_CHECKPOINT
-from sg.io import atomic_write_text
-from scenarios.trial import (CheckpointMissing, ClosedLoop, TrialConfig, TrialSpec, gesture_onset, lead_in,
-                             load_recognizer, make_closed_loop, stroke_span)
-from sg.types import ALL_CLASSES
+from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.io import atomic_write_text
+from sg.core.machine import describe_machine
+from scenarios.trial import ClosedLoop, TrialConfig, TrialSpec, gesture_onset, lead_in, make_closed_loop, stroke_span
+from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sg.core.types import ALL_CLASSES
 
 
 
@@ -135,7 +135,7 @@ def build_specs(config: GreeterConfig) -> list[TrialSpec]:
 
 def load_policy_params(path: str | None):
     """ConservativeParams from a JSON file, or the paper's defaults."""
-    from policies.conservative import ConservativeParams
+    from sg.control.conservative import ConservativeParams
 
     if path is None:
         return ConservativeParams()
@@ -147,10 +147,10 @@ def load_policy_params(path: str | None):
 def miner_factory(run_dir: Path, model_version: str):
     """(per-trial SegmentMiner factory, store closer) writing into ``<run>/segments`` (contract E)."""
     try:
-        from sg.segments.miner import SegmentMiner
-        from sg.segments.store import SegmentStore
+        from sg.adaptation.segments.miner import SegmentMiner
+        from sg.adaptation.segments.store import SegmentStore
     except ImportError as e:
-        raise ProtocolError(f"--mine needs sg.segments (SegmentMiner, SegmentStore), which is not available: {e}") from e
+        raise ProtocolError(f"--mine needs sg.adaptation.segments (SegmentMiner, SegmentStore), which is not available: {e}") from e
     store = SegmentStore(run_dir / "segments")
     # One miner per trial, named after it, so segment ids do not depend on which worker ran it.
     factory = lambda spec: SegmentMiner(store, model_version=model_version, session=f"trial-{spec.index:04d}")
@@ -255,22 +255,6 @@ def _close_worker() -> None:
         _LOOP = None
 
 
-def machine_description() -> str:
-    """This machine in words: CPU model, cores, OS, Python."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    load = ", load average %.1f" % os.getloadavg()[0] if hasattr(os, "getloadavg") else ""
-    return (f"{cpu}, {os.cpu_count()} logical cores{load}, {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}")
-
-
 def resolved_config(config: GreeterConfig, specs: Sequence[TrialSpec], recognizer_version: str, policy_params) -> dict:
     """The run's config as written to config.json."""
     d = asdict(config)
@@ -280,7 +264,7 @@ def resolved_config(config: GreeterConfig, specs: Sequence[TrialSpec], recognize
     d["model_version"] = recognizer_version
     d["n_trials"] = len(specs)
     d["participants_ids"] = sorted({s.participant for s in specs})
-    d["machine"] = machine_description()
+    d["machine"] = describe_machine()
     d["command"] = " ".join(sys.argv)
     return d
 

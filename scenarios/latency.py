@@ -1,7 +1,7 @@
 """``python -m scenarios.latency --people 1 3``: per-module latency per frame (P3, paper Table 3).
 
 For each people count, live-pool participants stand in front of the simulated G1 (spread
-across the camera's view) and perform gestures while the robot's loop (``sg.loop.GreeterLoop``,
+across the camera's view) and perform gestures while the robot's loop (``sg.runtime.loop.GreeterLoop``,
 wired by ``scenarios.trial.make_closed_loop``) runs for ``--frames`` frames after a warm-up.
 Each frame is timed per module: head-camera render (around ``camera.read()``), detection,
 tracking, pose, skeleton construction + gesture model (the stack's timings), controller (the
@@ -21,12 +21,14 @@ from typing import Sequence
 
 import numpy as np
 
-from scenarios.greeter import ProtocolError, machine_description, trial_seed
-from scenarios.report import RunFolder, atomic_write_json
-from sg.io import atomic_write_text
-from scenarios.trial import CheckpointMissing, ClosedLoop, load_recognizer, make_closed_loop
-from sg.assets import DEFAULT_CHECKPOINT
-from sg.types import Command
+from scenarios.greeter import ProtocolError, trial_seed
+from sg.core.machine import describe_machine
+from scenarios.report import RunFolder
+from sg.core.io import atomic_write_json, atomic_write_text
+from scenarios.trial import ClosedLoop, make_closed_loop
+from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.types import Command
 
 # Paper Table 3 (NVIDIA Jetson Thor, TensorRT FP16 for detection and pose), milliseconds.
 PAPER_TABLE3_MS = {"render": None, "detection": 5.0, "tracking": 1.0, "pose": 8.0, "recognition": 11.0, "controller": None}
@@ -197,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CheckpointMissing, ProtocolError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    machine = (f"{machine_description()}, torch {torch.__version__} with {torch.get_num_threads()} threads, "
+    machine = (f"{describe_machine()}, torch {torch.__version__} with {torch.get_num_threads()} threads, "
                f"recognizer backend {recognizer.backend}, MuJoCo EGL")
     results: dict[int, dict] = {}
     per_frame: list[str] = ["people,frame," + ",".join(MODULES) + ",classified,tracks"]

@@ -26,8 +26,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from sg.robot import SOCIAL_DISTANCE_M
-from sg.types import (
+from sg.control.safety import SOCIAL_DISTANCE_M
+from sg.core.types import (
     ALL_CLASSES,
     APPROACHING_BEHAVIORS,
     BEHAVIOR_MAP,

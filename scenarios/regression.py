@@ -16,10 +16,10 @@ from pathlib import Path
 from typing import Sequence
 
 from scenarios.greeter import GreeterConfig, ProtocolError, run_protocol
-from scenarios.report import atomic_write_json
-from scenarios.trial import CheckpointMissing
-from sg.assets import ASSETS, DEFAULT_CHECKPOINT
-from sg.types import ALL_CLASSES
+from sg.core.io import atomic_write_json
+from sg.runtime.backends import CheckpointMissing
+from sg.core.assets import ASSETS, DEFAULT_CHECKPOINT
+from sg.core.types import ALL_CLASSES
 
 BASELINE_PATH = ASSETS / "baselines" / "greeter_ci.json"
 BASELINE_FORMAT = "sg-greeter-baseline/1"

@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
-from datetime import datetime, timezone
+from datetime import datetime
 from pathlib import Path
 from typing import Sequence
 
 from scenarios.metrics import TrialRecord, summarize
-from sg.io import atomic_write_text
-from sg.types import ALL_CLASSES
+from sg.core.io import atomic_write_json, atomic_write_text, new_run_folder
+from sg.core.types import ALL_CLASSES
 
 # Paper Table 5 (live deployment on the G1, 5 participants x 10 gestures x 3 trials):
 # gesture -> (robot behaviour as the paper words it, recognition k, success k, n).
@@ -40,33 +39,6 @@ PAPER_GROUPS: dict[str, tuple[int, int, float]] = {   # group -> (recognized, n,
 PAPER_ACTED_PRECISION = 0.983
 PAPER_STOP_APPROACH = 0
 GROUP_TITLES = {"original_7": "Original 7", "new_3": "New 3", "overall": "Overall"}
-
-
-def _json_default(obj):
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item"):
-        return obj.item()
-    if isinstance(obj, (set, frozenset, tuple)):
-        return list(obj)
-    raise TypeError(f"not JSON serializable: {type(obj).__name__}")
-
-
-def _sanitize(obj):
-    """Replace non-finite floats by None so the JSON is standard."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _sanitize(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_sanitize(v) for v in obj]
-    return obj
-
-
-def atomic_write_json(path: Path, data) -> None:
-    """Write data as indented JSON, atomically."""
-    text = json.dumps(_sanitize(data), indent=2, default=_json_default, allow_nan=False)
-    atomic_write_text(path, text + "\n")
 
 
 def trials_csv(records: Sequence[TrialRecord]) -> str:
@@ -180,15 +152,7 @@ class RunFolder:
     """``<root>/<scenario>-<UTC timestamp>/``: config, per-trial CSV, summary JSON, report."""
 
     def __init__(self, root: Path | str, scenario: str, now: datetime | None = None):
-        stamp = (now or datetime.now(timezone.utc)).strftime("%Y%m%d-%H%M%S")
-        root = Path(root)
-        path = root / f"{scenario}-{stamp}"
-        k = 1
-        while path.exists():
-            path = root / f"{scenario}-{stamp}-{k}"
-            k += 1
-        path.mkdir(parents=True)
-        self.path = path
+        self.path = new_run_folder(root, scenario, now)
 
     @property
     def trials_path(self) -> Path:

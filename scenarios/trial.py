@@ -1,6 +1,6 @@
 """One closed-loop greeter trial: a participant in front of the G1 idles, then performs one gesture.
 
-The robot runs ``sg.loop.GreeterLoop`` from the first frame and knows nothing of the trial: no
+The robot runs ``sg.runtime.loop.GreeterLoop`` from the first frame and knows nothing of the trial: no
 phases, label, participant id or true position reach it. Per frame the trial runs one pass of the
 loop, then advances the world. Only the ``TrialScorer`` reads ground truth (the recording's
 phases, the true robot-person distance, which track was the participant), from outside the loop.
@@ -13,16 +13,17 @@ when nothing was done, or at the hard limit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
 from scenarios.metrics import TrialRecord, WindowScore, score_trial
-from sg.loop import GreeterLoop, LoopStep
-from sg.perception.interfaces import Camera
-from sg.robot import SOCIAL_DISTANCE_M
-from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, Frame
+from sg.control.safety import SOCIAL_DISTANCE_M
+from sg.core.interfaces import Camera
+from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, Frame
+from sg.runtime.backends import BuildContext, build_parts
+from sg.runtime.loop import GreeterLoop, LoopStep
 from sim.motion.recording import Recording
 from sim.world import PersonSpec
 
@@ -235,28 +236,6 @@ def run_trial(
     return record
 
 
-class CheckpointMissing(ValueError):
-    """The recognizer checkpoint is missing or cannot be used by this code."""
-
-
-def load_recognizer(path: str, backend: str = "torch"):
-    """The recognizer from ``path`` (backend torch, onnx or auto), or a CheckpointMissing that says what to do."""
-    from pathlib import Path
-
-    from sg.assets import DEFAULT_CHECKPOINT
-    from sg.recognizer import Recognizer
-
-    p = Path(path)
-    if not p.is_file():
-        raise CheckpointMissing(
-            f"checkpoint {p}: file not found. The shipped default model is {DEFAULT_CHECKPOINT}; "
-            "pass --checkpoint PATH to use another.")
-    try:
-        return Recognizer.from_checkpoint(p, backend=backend)
-    except ValueError as e:  # CheckpointError and friends already name the file and field
-        raise CheckpointMissing(f"checkpoint {p} cannot be used: {e}") from e
-
-
 @dataclass
 class ClosedLoop:
     """A world and the robot's loop (perception stack, policy, the world's G1) wired together; reused across trials."""
@@ -319,20 +298,20 @@ def make_closed_loop(
     The wrappers (each ``component -> component``) let callers inject faults at one edge of the
     loop without touching the others.
     """
-    from policies.conservative import ConservativeParams, ConservativePolicy
-    from sg.perception.stack import PerceptionStack
-    from sg.perception.tracking import BotSortTracker
+    from sg.perception.stack import PerceptionConfig, PerceptionStack
+    from sim.backends import SIM_BACKENDS
     from sim.world import World, WorldConfig
 
     world = World(WorldConfig(sensing=sensing), seed=world_seed)
+    clock = lambda: float(world.t)  # noqa: E731
+    parts = build_parts(replace(SIM_BACKENDS, policy_params=policy_params), BuildContext(clock=clock, world=world))
     ident = lambda c: c  # noqa: E731
-    detector = (detector_wrapper or ident)(world.detector)
-    tracker = (tracker_wrapper or ident)(BotSortTracker())
-    pose = (pose_wrapper or ident)(world.pose_estimator)
-    camera: Camera = (camera_wrapper or ident)(world.camera)
-    robot = (robot_wrapper or ident)(world.robot)
-    stack = PerceptionStack(detector, tracker, pose, recognizer)
-    policy = ConservativePolicy(policy_params if policy_params is not None else ConservativeParams())
-    loop = GreeterLoop(camera, stack, policy, robot, clock=lambda: float(world.t))
+    detector = (detector_wrapper or ident)(parts.detector)
+    tracker = (tracker_wrapper or ident)(parts.tracker)
+    pose = (pose_wrapper or ident)(parts.pose)
+    camera: Camera = (camera_wrapper or ident)(parts.camera)
+    robot = (robot_wrapper or ident)(parts.robot)
+    stack = PerceptionStack(detector, tracker, pose, recognizer, PerceptionConfig(camera=world.camera.intrinsics))
+    loop = GreeterLoop(camera, stack, parts.policy, robot, clock=clock)
     return ClosedLoop(world=world, loop=loop, recognizer=recognizer, sensing=sensing,
                       miner_factory=miner_factory, on_close=on_close)

@@ -20,8 +20,8 @@ from typing import Sequence
 
 import numpy as np
 
-from sg.skeleton import HAND21_PARENTS, LEFT_HAND_OFFSET, RIGHT_HAND_OFFSET, WHOLEBODY_NAMES
-from sg.types import Frame
+from sg.core.skeleton import HAND21_PARENTS, LEFT_HAND_OFFSET, RIGHT_HAND_OFFSET, WHOLEBODY_NAMES
+from sg.core.types import Frame
 
 APPLICATION_ID = "sociogesture_greeter"
 PERSON_CLASS_ID = 1

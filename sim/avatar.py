@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from sg import skeleton as sk
+from sg.core import skeleton as sk
 
 AVATAR_CONTYPE, AVATAR_CONAFFINITY = 4, 2   # collide with the robot's collision geoms only
 AVATAR_GROUP = 1
@@ -73,28 +74,20 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _quat_z_to(v: np.ndarray) -> np.ndarray:
-    """(n,4) quaternions rotating +z onto each row of v (n,3)."""
+    """(n,4) MuJoCo (w, x, y, z) quaternions of the shortest rotation taking +z onto each row of v (n,3)."""
     n = _unit(v)
-    q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)
-    q[q[:, 0] < 1e-6] = (0.0, 1.0, 0.0, 0.0)  # v == -z
-    return _unit(q)
+    axis = np.stack([-n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)           # z x n
+    sin = np.linalg.norm(axis, axis=1)
+    angle = np.arctan2(sin, n[:, 2])
+    axis = np.where(sin[:, None] > 1e-9, axis / np.maximum(sin, 1e-12)[:, None], (1.0, 0.0, 0.0))  # v == +-z
+    return Rotation.from_rotvec(axis * angle[:, None]).as_quat(scalar_first=True)
 
 
 def _quat_from_axes(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(n,4) quaternions of frames whose x and y axes are the (orthonormalised) rows of x, y."""
+    """(n,4) MuJoCo (w, x, y, z) quaternions of frames whose x and y axes are the (orthonormalised) rows of x, y."""
     x = _unit(x)
     y = _unit(y - x * np.einsum("ij,ij->i", x, y)[:, None])
-    z = _cross(x, y)
-    r = np.stack([x, y, z], axis=2)  # columns are the axes
-    m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
-    w = np.sqrt(np.maximum(0.0, 1 + m00 + m11 + m22)) / 2
-    qx = np.sqrt(np.maximum(0.0, 1 + m00 - m11 - m22)) / 2
-    qy = np.sqrt(np.maximum(0.0, 1 - m00 + m11 - m22)) / 2
-    qz = np.sqrt(np.maximum(0.0, 1 - m00 - m11 + m22)) / 2
-    qx = np.copysign(qx, r[:, 2, 1] - r[:, 1, 2])
-    qy = np.copysign(qy, r[:, 0, 2] - r[:, 2, 0])
-    qz = np.copysign(qz, r[:, 1, 0] - r[:, 0, 1])
-    return _unit(np.stack([w, qx, qy, qz], axis=1))
+    return Rotation.from_matrix(np.stack([x, y, _cross(x, y)], axis=2)).as_quat(scalar_first=True)
 
 
 @dataclass

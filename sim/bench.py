@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -22,7 +21,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from sg.types import Track  # noqa: E402
+from sg.core.machine import describe_machine  # noqa: E402
+from sg.core.types import Track  # noqa: E402
 from sim.world import PersonSpec, World, WorldConfig  # noqa: E402
 
 PARTS = ("step", "render", "detect", "pose")
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--frames and --people must be >= 1")
     config = WorldConfig(variant=args.variant, width=args.width, height=args.height, sensing=args.sensing,
                          depth=args.depth, robot_dynamics=not args.no_physics, max_people=max(args.people))
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL={os.environ['MUJOCO_GL']}"
+    machine = f"{describe_machine()}, MUJOCO_GL={os.environ['MUJOCO_GL']}"
     print(f"sim.bench: {args.width}x{args.height}, {args.frames} frames, {args.variant}, {args.sensing}"
           f"{', depth' if args.depth else ''}; {machine}")
     cols = PARTS + ("total", "cpu")

@@ -1,59 +1,41 @@
 """The G1's offscreen head camera: RGB (and optional depth) frames, low-res segmentation, projection, rays.
 
 Rendering uses ``mujoco.Renderer`` with ``MUJOCO_GL=egl`` by default; when no GL backend
-works, ``CameraError`` says how to fix it.
+works, ``RenderError`` says how to fix it.
 """
 
 from __future__ import annotations
 
+import math
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from dataclasses import dataclass  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sg.types import Frame  # noqa: E402
+from sg.core.types import Frame  # noqa: E402
+from sg.perception.camera_model import PinholeCamera  # noqa: E402
 
 RAY_GROUPS = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # props/floor, avatars, robot visuals; no colliders
 
 
-class CameraError(RuntimeError):
+class RenderError(RuntimeError):
     """The head camera cannot render (no working OpenGL backend)."""
 
 
 def make_renderer(model: mujoco.MjModel, width: int, height: int) -> mujoco.Renderer:
-    """A ``mujoco.Renderer``, or a CameraError that names the GL backend and how to fix it."""
+    """A ``mujoco.Renderer``, or a RenderError that names the GL backend and how to fix it."""
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as e:  # mujoco raises several types depending on the backend
         backend = os.environ.get("MUJOCO_GL", "<unset>")
-        raise CameraError(
+        raise RenderError(
             f"head camera: cannot create an offscreen OpenGL context with MUJOCO_GL={backend} ({e}). "
             "Headless machines need EGL (Mesa: apt-get install libegl1 libgl1-mesa-dri) and MUJOCO_GL=egl, "
             "or OSMesa (apt-get install libosmesa6) with MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa."
         ) from None
-
-
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics of a MuJoCo camera (pixels; principal point at the image centre)."""
-
-    width: int
-    height: int
-    fovy_deg: float
-
-    @property
-    def f(self) -> float:
-        """Focal length in pixels (square pixels)."""
-        return 0.5 * self.height / np.tan(np.radians(self.fovy_deg) / 2)
-
-    @property
-    def hfov_deg(self) -> float:
-        """Horizontal field of view."""
-        return float(np.degrees(2 * np.arctan(0.5 * self.width / self.f)))
 
 
 class HeadCamera:
@@ -77,7 +59,7 @@ class HeadCamera:
         self.close()
         self.cam_id = model.camera(self.name).id
         w, h = self._size
-        self.intrinsics = Intrinsics(w, h, float(model.cam_fovy[self.cam_id]))
+        self.intrinsics = PinholeCamera(w, h, math.radians(float(model.cam_fovy[self.cam_id])))
         self.cam_body = int(model.cam_bodyid[self.cam_id])
 
     # --- pose and projection ------------------------------------------------------------------
@@ -92,7 +74,7 @@ class HeadCamera:
         pc = (points - pos) @ rot
         z = -pc[:, 2]
         zs = np.where(z > 1e-6, z, 1e-6)
-        f = self.intrinsics.f
+        f = self.intrinsics.focal_px
         uv = np.stack([0.5 * self.intrinsics.width + f * pc[:, 0] / zs,
                        0.5 * self.intrinsics.height - f * pc[:, 1] / zs], axis=1)
         return uv, z

@@ -47,9 +47,9 @@ import numpy as np
 os.environ.setdefault("LP_NUM_THREADS", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from sg.skeleton import LAYOUTS, split_wholebody  # noqa: E402
-from sg.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
-from sg.windows import WindowDataset, slice_windows  # noqa: E402
+from sg.core.skeleton import LAYOUTS, split_wholebody  # noqa: E402
+from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
+from sg.recognition.windows import WindowDataset, slice_windows  # noqa: E402
 
 # The clip id suffix of a gesture take's idle windows (its lead-in, tail and transitions).
 IDLE_CLIP_SUFFIX = "#idle"

@@ -52,8 +52,9 @@ from sg.hardware.g1_link import (
     UnitreeSdkLink,
     init_dds,
 )
-from sg.types import Command, RobotState
-from sim.g1 import JOINT_NAMES, PELVIS
+from sg.core.types import Command, RobotState
+from sim.g1 import PELVIS
+from sg.hardware.g1_motions import JOINT_NAMES
 from sim.robot import RPC_NOT_IMPLEMENTED, SimLink
 
 LOWCMD_TOPIC = "rt/lowcmd"

@@ -2,7 +2,7 @@
 
 Our own primitive model is ``assets/g1/g1.xml`` (see its README). The official mesh model is
 used only for third-person pictures, when ``MENAGERIE_ROOT`` points at a menagerie checkout.
-The joint order, stand pose and behaviour arm motions are the robot's own (``sg.g1_motions``),
+The joint order, stand pose and behaviour arm motions are the robot's own (``sg.hardware.g1_motions``),
 shared with the real G1.
 """
 
@@ -13,9 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sg.g1_motions import ARM_MOTIONS, JOINT_INDEX, JOINT_NAMES, STAND_CTRL, ArmMotion  # noqa: F401  (re-exported)
+from sg.core.assets import ASSETS
+from sg.hardware.g1_motions import JOINT_INDEX, STAND_CTRL
 
-G1_XML = Path(__file__).resolve().parents[1] / "assets" / "g1" / "g1.xml"
+G1_XML = ASSETS / "g1" / "g1.xml"
 
 PELVIS = "pelvis"
 HEAD_BODY = "torso_link"  # the head (and its D435i) is rigidly part of torso_link

@@ -18,10 +18,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sg.g1_motions import ARM_MOTIONS, STAND_CTRL
+from sg.hardware.g1_motions import ARM_MOTIONS, STAND_CTRL
 from sg.hardware.g1 import G1RobotConfig
+from sg.perception.camera_model import PinholeCamera
 from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
-from sg.types import Behavior
+from sg.core.types import Behavior
 from sim.g1 import gait_targets
 
 RPC_NOT_IMPLEMENTED = 3203   # the SDK's answer to a task or action the robot does not have
@@ -45,9 +46,9 @@ class SimLinkConfig:
     gait_speed: float = 0.5       # m/s at which the leg swing reaches full amplitude
 
 
-def robot_config(hfov_rad: float, image_width: int, base: G1RobotConfig = G1RobotConfig()) -> G1RobotConfig:
-    """The G1 backend's config for a head camera of this horizontal field of view and image width."""
-    return replace(base, image_width=int(image_width), hfov_rad=float(hfov_rad))
+def robot_config(camera: PinholeCamera, base: G1RobotConfig = G1RobotConfig()) -> G1RobotConfig:
+    """The G1 backend's config for this head camera."""
+    return replace(base, camera=camera)
 
 
 class SimLink:

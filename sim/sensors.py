@@ -17,8 +17,8 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from sg import skeleton as sk
-from sg.types import Detections, Frame, PersonPose, Track
+from sg.core import skeleton as sk
+from sg.core.types import Detections, Frame, PersonPose, Track
 from sim.avatar import KEYPOINT_TOLERANCE
 
 SENSING_MODES = ("rendered", "ground-truth")
@@ -91,7 +91,7 @@ def observe_person(world, i: int) -> PersonObservation:
     ``distance`` is measured from the head camera, as the robot's depth camera does: the G1's
     D435 sits 0.054 m ahead of (and 0.018 m left of) the pelvis, so facing a person it reads about
     5 cm less than the pelvis-to-mid-hip distance the scorer measures (``World.person_distance``).
-    An approach that stops on a camera reading of 1.1-1.15 m (``sg.robot.approach_stop_distance``
+    An approach that stops on a camera reading of 1.1-1.15 m (``sg.core.interfaces.approach_stop_distance``
     plus G1Robot's arrive tolerance) therefore leaves the pelvis about 1.15-1.2 m from the mid-hip.
     """
     cam = world.camera

@@ -19,8 +19,8 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sg import skeleton as sk  # noqa: E402
-from sg.types import Track  # noqa: E402
+from sg.core import skeleton as sk  # noqa: E402
+from sg.core.types import Track  # noqa: E402
 from sim.camera import make_renderer  # noqa: E402
 from sim.g1 import menagerie_g1_xml  # noqa: E402
 from sim.scene import PropSpec, build_scene  # noqa: E402

@@ -12,7 +12,7 @@
 The robot is the real G1's code: ``world.robot`` is ``sg.hardware.g1.G1Robot`` over
 ``world.link`` (``sim.robot.SimLink``, the G1's own locomotion and arm services). It steers on
 what it is told it perceives (``robot.observe``) and on its odometry; the world only integrates
-the link each step. The per-frame order of a closed loop (``sg.loop.GreeterLoop``) is
+the link each step. The per-frame order of a closed loop (``sg.runtime.loop.GreeterLoop``) is
 ``camera.read()`` -> perception -> ``robot.observe`` -> policy -> ``robot.execute`` ->
 ``robot.tick(world.t)`` -> ``world.step()``.
 
@@ -27,17 +27,18 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import math  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from typing import Sequence  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
 
 from sg.hardware.g1 import G1Robot, G1RobotConfig  # noqa: E402
 from sim.avatar import AvatarShape  # noqa: E402
 from sim.camera import HeadCamera  # noqa: E402
-from sim.g1 import CAMERAS, JOINT_NAMES, PELVIS, STAND_CTRL, STAND_PELVIS_Z  # noqa: E402
+from sim.g1 import CAMERAS, PELVIS, STAND_PELVIS_Z  # noqa: E402
+from sg.hardware.g1_motions import JOINT_NAMES, STAND_CTRL  # noqa: E402
 from sim.robot import SimLink, SimLinkConfig, robot_config  # noqa: E402
 from sim.scene import SUPPORT_BODY, VARIANTS, PropSpec, build_scene  # noqa: E402
 from sim.sensors import (SENSING_MODES, DetectorConfig, PersonObservation, PoseNoiseConfig,  # noqa: E402
@@ -129,10 +130,8 @@ def _swing_legs(local: np.ndarray, angle: float) -> np.ndarray:
     out = local.copy()
     for sign, (hip, chain) in zip((1.0, -1.0), _LEGS):
         a = sign * angle
-        c, s = np.cos(a), np.sin(a)
         rel = out[list(chain)] - out[hip]
-        out[list(chain)] = out[hip] + np.stack([c * rel[:, 0] + s * rel[:, 2], rel[:, 1],
-                                                -s * rel[:, 0] + c * rel[:, 2]], axis=1)
+        out[list(chain)] = out[hip] + Rotation.from_euler("y", a).apply(rel)
     return out
 
 
@@ -174,9 +173,7 @@ class _Replay:
         local = (1 - a) * self.joints[i0] + a * self.joints[i1]
         if swing:
             local = _swing_legs(local, swing)
-        c, s_ = np.cos(yaw), np.sin(yaw)
-        rot = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
-        return local @ rot.T + np.array([pos[0], pos[1], 0.0])
+        return Rotation.from_euler("z", yaw).apply(local) + np.array([pos[0], pos[1], 0.0])
 
 
 def _phone_hand(hand_prop: str, meta: dict) -> int | None:
@@ -207,9 +204,8 @@ class World:
                                                   seed=int(seeds[1].generate_state(1)[0]))
         self._rng = np.random.default_rng(seeds[2])
         self.link = SimLink(config.link)
-        intr = self.camera.intrinsics
         # The G1 backend's limits, with the bearing geometry of this world's head camera.
-        self.robot_config = robot_config(math.radians(intr.hfov_deg), intr.width, config.robot)
+        self.robot_config = robot_config(self.camera.intrinsics, config.robot)
         self.robot = G1Robot(self.link, self.robot_config, clock=lambda: self.t)
         self.reset([])
 

@@ -1,9 +1,9 @@
-"""One per-frame loop: ``sg.deploy`` on a recorded video and a simulated trial both run ``sg.loop.GreeterLoop``.
+"""One per-frame loop: ``sg.hardware.deploy`` on a recorded video and a simulated trial both run ``sg.runtime.loop.GreeterLoop``.
 
 The deployment runs with stand-ins at the model edge only (a detector that sees one person, a
 pose estimator with fixed keypoints); camera, stack, recognizer, policy, dry-run G1 and the loop
 are the real ones. No other module may hand-roll the loop: perception, policy and robot are
-called per frame from ``sg/loop.py`` alone.
+called per frame from ``sg/runtime/loop.py`` alone.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import pytest
 
-from sg.loop import GreeterLoop
-from sg.types import Detections, PersonPose
+from sg.runtime.loop import GreeterLoop
+from sg.core.types import Detections, PersonPose
 
 ROOT = Path(__file__).resolve().parents[1]
 N_FRAMES = 24
@@ -81,7 +81,7 @@ def test_deploy_dry_run_and_a_simulated_trial_run_the_same_loop(tmp_path, monkey
                                                                 counted_steps):
     import sg.hardware.onnx_detector
     import sg.hardware.onnx_pose
-    from sg.deploy import main
+    from sg.hardware.deploy import main
 
     monkeypatch.setattr(sg.hardware.onnx_detector, "OnnxDetector", _OnePerson)
     monkeypatch.setattr(sg.hardware.onnx_pose, "OnnxPoseEstimator", _FixedPose)
@@ -95,7 +95,8 @@ def test_deploy_dry_run_and_a_simulated_trial_run_the_same_loop(tmp_path, monkey
     # Every frame was one pass of GreeterLoop.step; the last pass found the end of the video.
     assert list(counted_steps.values()) == [N_FRAMES + 1]
 
-    from scenarios.trial import TrialConfig, TrialSpec, load_recognizer, make_closed_loop
+    from scenarios.trial import TrialConfig, TrialSpec, make_closed_loop
+    from sg.runtime.backends import load_recognizer
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
 
@@ -145,15 +146,20 @@ def _loop_calls(tree: ast.AST) -> list[tuple[int, str]]:
     return found
 
 
+# The contract checks drive one interface at a time on constructed inputs, never perception into a
+# policy into a robot: they are the interfaces' tests, shipped so a new backend can run them.
+NOT_A_LOOP = {ROOT / "sg" / "runtime" / "contracts.py"}
+
+
 def test_no_module_but_sg_loop_runs_a_per_frame_loop():
     offenders = []
     for package in ("sg", "scenarios", "policies", "sim", "tools", "scripts"):
         for path in sorted((ROOT / package).rglob("*.py")):
-            if path == ROOT / "sg" / "loop.py":
+            if path in NOT_A_LOOP:
                 continue
             for line, call in _loop_calls(ast.parse(path.read_text(), str(path))):
                 offenders.append(f"{path.relative_to(ROOT)}:{line} {call}")
-    assert not offenders, "per-frame loops outside sg/loop.py:\n" + "\n".join(offenders)
+    assert not offenders, "per-frame loops outside sg/runtime/loop.py:\n" + "\n".join(offenders)
 
 
 def test_the_loop_check_sees_a_hand_rolled_loop():

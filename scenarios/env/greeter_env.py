@@ -9,9 +9,9 @@ with ``reset(options={"trials": [i, ...]})``. Two speeds:
   ``python -m scenarios.env.traces``) to the G1 backend over the simulated link;
 - ``mode="full"`` runs the MuJoCo world and the rendered perception stack (``full=FullModeConfig``).
 
-Both run the robot's loop, ``sg.loop.GreeterLoop``, one pass per camera frame, as the robot does.
+Both run the robot's loop, ``sg.runtime.loop.GreeterLoop``, one pass per camera frame, as the robot does.
 
-``Greeter-v0``: each step the agent picks one ``sg.types.Behavior`` (index into ``BEHAVIORS``),
+``Greeter-v0``: each step the agent picks one ``sg.core.types.Behavior`` (index into ``BEHAVIORS``),
 the loop's policy sends it toward the focused person at the next frame, then ``decision_every``
 camera frames pass (the first observation, at ``reset``, is from before the first frame).
 ``GreeterParams-v0``: a one-step bandit; the action is the conservative controller's parameters
@@ -193,7 +193,7 @@ _SPAN = np.array([p[2] - p[1] for p in PARAMS])
 
 def params_from_action(action, classes: tuple[str, ...]):
     """(ConservativeParams, (face_on, face_off)) from a GreeterParams-v0 action vector."""
-    from policies.conservative import ConservativeParams
+    from sg.control.conservative import ConservativeParams
 
     a = np.asarray(action, np.float64).reshape(-1)
     if a.shape[0] != len(PARAMS) + len(classes):
@@ -254,7 +254,7 @@ class GreeterParamsEnv(_SessionEnv):
 
     def step(self, action):
         """Run the conservative policy with these parameters over the whole session."""
-        from policies.conservative import ConservativePolicy
+        from sg.control.conservative import ConservativePolicy
 
         assert self._queue and not self._done, "call reset() before step()"
         params, face = params_from_action(action, self.classes)

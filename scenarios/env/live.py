@@ -13,9 +13,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from scenarios.env.session import TrialInfo
-from sg.types import ALL_CLASSES
+from sg.core.types import ALL_CLASSES
 
-from sg.assets import DEFAULT_CHECKPOINT
+from sg.core.assets import DEFAULT_CHECKPOINT
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ class LiveWorld:
 
     def __init__(self, config: FullModeConfig = FullModeConfig(), recognizer=None):
         from scenarios.greeter import GreeterConfig, live_pool_specs
-        from scenarios.trial import TrialConfig, load_recognizer, make_closed_loop
+        from scenarios.trial import TrialConfig, make_closed_loop
+        from sg.runtime.backends import load_recognizer
         from sim.motion.participants import make_pool
 
         self.config = config

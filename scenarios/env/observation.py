@@ -8,7 +8,7 @@ A ``gymnasium.spaces.Dict`` of float32 boxes, so ``FlattenObservation`` turns it
 | ``uncertainty`` | (4,) | u, then its terms: entropy/log K, D/(1+D), 1 - mean keypoint confidence |
 | ``person`` | (7,) | visible, has prediction, face present, face EMA, distance known, distance (m, 0..20), prediction age (s, 0..10) |
 | ``robot`` | (5,) | busy, moving, base speed (m/s, 0..5), distance travelled toward the person (m, 0..20), time since the last action (s, 0..60; 60 when none) |
-| ``robot_behavior`` | (8,) | one-hot of the current or last ``sg.types.Behavior`` |
+| ``robot_behavior`` | (8,) | one-hot of the current or last ``sg.core.types.Behavior`` |
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sg.control import PersonState
-from sg.types import Behavior, RobotState
+from sg.core.types import Behavior, RobotState
 
 BEHAVIORS: tuple[Behavior, ...] = tuple(Behavior)
 MAX_DISTANCE_M = 20.0

@@ -28,8 +28,9 @@ from scenarios.env.session import TrialInfo
 from scenarios.env.traces import TraceSet
 from sg.control import PersonState
 from sg.hardware.g1 import G1Robot
+from sg.perception.camera_model import PinholeCamera
 from sg.perception.stack import PerceptionOutput
-from sg.types import Frame, Prediction, Track
+from sg.core.types import Frame, Prediction, Track
 from sim.robot import SimLink, robot_config
 
 PAPER_FACE_HYSTERESIS = (0.6, 0.4)
@@ -68,10 +69,9 @@ class TraceReplay:
         self.camera = TraceCamera(self)
         self.perception = self
         self.link = SimLink()
-        self.robot = G1Robot(self.link, robot_config(float(traces.meta["hfov_rad"]), traces.image_size[0]),
-                             clock=lambda: self.t)
-        self._half_fov = 0.5 * float(traces.meta["hfov_rad"])
-        self._focal = 0.5 * traces.image_size[0] / math.tan(self._half_fov)   # pixels, as the G1 backend's
+        self.camera_model = PinholeCamera.from_hfov(*traces.image_size, float(traces.meta["hfov_rad"]))
+        self.robot = G1Robot(self.link, robot_config(self.camera_model), clock=lambda: self.t)
+        self._half_fov = 0.5 * self.camera_model.hfov_rad
         self.i = 0
         self._n = 0
         self._frames: dict[str, np.ndarray] = {}
@@ -189,14 +189,14 @@ class TraceReplay:
 
     def _column(self, bearing: float) -> float:
         """The image column of a bearing (radians, positive to the robot's left)."""
-        return 0.5 * self.image_size[0] - self._focal * math.tan(bearing)
+        return self.camera_model.column(bearing)
 
     def _seen_from_robot(self, i: int) -> tuple[float, float]:
         """(true distance, bearing) of the participant of recorded frame ``i`` from the robot's odometry pose."""
         f = self._frames
         bearing0 = 0.0
         if f["visible"][i]:
-            bearing0 = math.atan((0.5 * self.image_size[0] - 0.5 * float(f["xyxy"][i][0] + f["xyxy"][i][2])) / self._focal)
+            bearing0 = self.camera_model.bearing(0.5 * float(f["xyxy"][i][0] + f["xyxy"][i][2]))
         px, py = self._true[i] * math.cos(bearing0), self._true[i] * math.sin(bearing0)
         x, y, yaw, _ = self.link.odometry()
         return math.hypot(px - x, py - y), math.remainder(math.atan2(py - y, px - x) - yaw, math.tau)

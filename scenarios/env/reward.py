@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from sg.types import Behavior
+from sg.core.types import Behavior
 
 
 @dataclass(frozen=True)

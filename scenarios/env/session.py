@@ -1,6 +1,6 @@
 """One greeter trial at a time, frame by frame: the robot's loop over a backend (fast or full mode).
 
-Each frame is one pass of ``sg.loop.GreeterLoop`` (camera -> perception -> robot -> policy ->
+Each frame is one pass of ``sg.runtime.loop.GreeterLoop`` (camera -> perception -> robot -> policy ->
 robot), then the backend advances one camera frame. The backend supplies the loop's edges (a
 camera, a perception, the G1 backend) and the ground truth only the scorer reads; the policy is
 the environment's agent (``AgentPolicy``) or the conservative policy (``run_policy_trials``).
@@ -27,10 +27,10 @@ from scenarios.env.reward import RewardConfig, outcome_reward
 from scenarios.metrics import TrialRecord, expected_behavior, score_trial
 from scenarios.trial import TrialConfig, TrialScorer, trial_end
 from sg.control import GreeterObservation, PersonState
-from sg.loop import GreeterLoop, LoopObserver, LoopStep, Perception
-from sg.perception.interfaces import Camera
-from sg.robot import SOCIAL_DISTANCE_M, Robot
-from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
+from sg.runtime.loop import GreeterLoop, LoopStep
+from sg.core.interfaces import Camera, LoopObserver, Perception, Robot
+from sg.control.safety import SOCIAL_DISTANCE_M
+from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 
 
 @dataclass(frozen=True)

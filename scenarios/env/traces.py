@@ -1,7 +1,7 @@
 """Perception traces: what the controller saw, frame by frame, in full-mode greeter trials.
 
 A trace file (``.npz``, ``format = "sg-traces/2"``) holds one participant pool's trials, each
-recorded in full mode (the robot's loop, ``sg.loop.GreeterLoop``, in the MuJoCo world) with a
+recorded in full mode (the robot's loop, ``sg.runtime.loop.GreeterLoop``, in the MuJoCo world) with a
 policy that never acts, so the fast mode of ``SocioGesture/Greeter-v0`` can replay them to the
 G1 backend and simulate the robot's own motion.
 
@@ -40,8 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sg.assets import DEFAULT_CHECKPOINT
-from sg.io import atomic_output
+from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.io import atomic_output
 
 FORMAT = "sg-traces/2"
 
@@ -281,7 +281,7 @@ def synthetic_traces(classes: tuple[str, ...], gestures: tuple[str, ...] | None 
     k = len(classes)
     idle = classes.index("idle") if "idle" in classes else 0
     builder = TraceBuilder(classes, fps, pool, meta={"generator": "synthetic_traces", "seed": seed, "window": 16,
-                                                     "stride": 8, "hfov_rad": G1RobotConfig().hfov_rad})
+                                                     "stride": 8, "hfov_rad": G1RobotConfig().camera.hfov_rad})
     lead, stroke_s, tail, record_s = 1.0, 2.0, 1.0, 6.5
     for person in range(participants):
         for gesture in gestures:
@@ -402,7 +402,7 @@ def record_traces(config, workers: int = 1, progress: bool = True, recognizer=No
     backend = session.backend
     meta = {"generator": "scenarios.env.traces", "config": asdict(config) | {"gestures": list(config.gestures)},
             "model_version": str(getattr(backend.recognizer, "version", "")), "window": backend.window,
-            "stride": backend.stride, "hfov_rad": backend.robot.config.hfov_rad, "sensing": config.sensing}
+            "stride": backend.stride, "hfov_rad": backend.robot.config.camera.hfov_rad, "sensing": config.sensing}
     builder = TraceBuilder(backend.classes, backend.fps, config.pool, backend.image_size, meta)
     results: dict[int, tuple[dict, list[dict]]] = {}
     bar = tqdm(total=backend.num_trials, desc=f"recording {config.pool} traces", unit="trial", disable=not progress)
@@ -430,7 +430,7 @@ def record_traces(config, workers: int = 1, progress: bool = True, recognizer=No
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of ``python -m scenarios.env.traces``."""
-    from sg.types import ALL_CLASSES
+    from sg.core.types import ALL_CLASSES
 
     p = argparse.ArgumentParser(
         prog="python -m scenarios.env.traces",

@@ -1,6 +1,5 @@
-"""Greeter control interface: what a policy observes and the Policy protocol."""
+"""Greeter control: what a policy observes, the paper's conservative policy, the safety distances."""
 
 from sg.control.observation import GreeterObservation, PersonState, make_observation
-from sg.control.policy import Policy
 
-__all__ = ["GreeterObservation", "PersonState", "Policy", "make_observation"]
+__all__ = ["GreeterObservation", "PersonState", "make_observation"]

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sg.types import Prediction, RobotState
+from sg.core.types import Prediction, RobotState
 
 
 @dataclass(frozen=True)

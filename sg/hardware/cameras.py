@@ -18,9 +18,8 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from sg.types import Frame
+from sg.core.types import Frame
 
-D435_COLOR_FOVY_RAD = math.radians(42.5)  # colour sensor vertical field of view (shared/reference/g1 §5)
 MIN_DEPTH_PIXELS = 20  # fewer valid depth pixels on a person than this: distance unknown
 
 
@@ -315,15 +314,3 @@ def distance_from_depth(depth: np.ndarray, xyxy: np.ndarray, keypoints: np.ndarr
     if values.size < MIN_DEPTH_PIXELS:
         return float("nan")
     return float(np.median(values))
-
-
-def distance_from_box(xyxy: np.ndarray, image_height: int, fovy_rad: float = D435_COLOR_FOVY_RAD, person_height_m: float = 1.7) -> float:
-    """Metres to a standing person from the box height alone (pinhole model); a fallback without depth.
-
-    Biased short when the box is cut by the image border or the person is not standing.
-    """
-    box_h = float(xyxy[3] - xyxy[1])
-    if box_h <= 1.0:
-        return float("nan")
-    focal_px = 0.5 * image_height / math.tan(0.5 * fovy_rad)
-    return focal_px * person_height_m / box_h

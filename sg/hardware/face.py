@@ -1,6 +1,6 @@
 """Head yaw, pitch and face confidence from 2D COCO-WholeBody face landmarks.
 
-``sg.features`` consumes the (yaw, pitch, conf) triple but has no function that makes it
+``sg.recognition.features`` consumes the (yaw, pitch, conf) triple but has no function that makes it
 from image keypoints, so the real pose path computes it here. Yaw and pitch are ratios in
 about [-1, 1], not angles: yaw is the nose tip's horizontal offset from the midpoint of the
 outer eye corners in half eye-spans (positive = the subject turned to their left, which moves
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sg.skeleton import FACE_LEFT_EYE_OUTER, FACE_MOUTH_LEFT, FACE_MOUTH_RIGHT, FACE_NOSE_TIP, FACE_RIGHT_EYE_OUTER
+from sg.core.skeleton import FACE_LEFT_EYE_OUTER, FACE_MOUTH_LEFT, FACE_MOUTH_RIGHT, FACE_NOSE_TIP, FACE_RIGHT_EYE_OUTER
 
 NEUTRAL_NOSE_RATIO = 0.55  # nose tip between eye line (0) and mouth line (1) for a level head (68-point face mean shape)
 _POINTS = (FACE_RIGHT_EYE_OUTER, FACE_LEFT_EYE_OUTER, FACE_NOSE_TIP, FACE_MOUTH_RIGHT, FACE_MOUTH_LEFT)

@@ -52,13 +52,14 @@ from sg.hardware.g1_link import (
     RobotLink,
     UnitreeSdkLink,
 )
-from sg.g1_motions import ARM_MOTIONS, ArmMotion
-from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
-from sg.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
+from sg.hardware.g1_motions import ARM_MOTIONS, ArmMotion
+from sg.perception.camera_model import D435_COLOR, PinholeCamera
+from sg.control.safety import SOCIAL_DISTANCE_M, approach_stop_distance
+from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 
 log = logging.getLogger(__name__)
 
-# Behaviours the G1 has no built-in action for: their arm motions (sg.g1_motions) go out over arm_sdk.
+# Behaviours the G1 has no built-in action for: their arm motions (sg.hardware.g1_motions) go out over arm_sdk.
 ARM_SDK_MOTIONS: dict[Behavior, ArmMotion] = {b: ARM_MOTIONS[b] for b in (Behavior.SALUTE, Behavior.ACKNOWLEDGE)}
 
 
@@ -91,12 +92,11 @@ class G1RobotConfig:
     handshake_withdraw_s: float = 1.5
     wait_s: float = 1.0                    # WAIT holds position (busy) this long
     arm_fade_s: float = 0.5                # arm_sdk blend weight ramps in/out over this
-    image_width: int = 640                 # camera geometry for the bearing to a person's box
-    hfov_rad: float = math.radians(54.9)   # D435 colour at 640x480 (centred 4:3 crop of 69.4 x 42.5 deg)
+    camera: PinholeCamera = D435_COLOR     # head camera geometry, for the bearing to a person's box
 
     def __post_init__(self) -> None:
         for name in ("max_forward_speed", "max_turn_rate", "max_accel", "watchdog_s", "move_lease_s", "control_hz",
-                     "distance_timeout_s", "arm_fade_s", "hfov_rad"):
+                     "distance_timeout_s", "arm_fade_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"G1RobotConfig.{name} must be a positive number, got {value!r}")
@@ -177,8 +177,7 @@ class G1Robot:
 
     def _bearing(self, cx: float) -> float:
         """Radians to a pixel column, positive to the robot's left (image x grows to the right)."""
-        f = 0.5 * self.config.image_width / math.tan(0.5 * self.config.hfov_rad)
-        return -math.atan((cx - 0.5 * self.config.image_width) / f)
+        return self.config.camera.bearing(cx)
 
     def execute(self, command: Command) -> None:
         """Start a behaviour; HALT stops the base before returning."""

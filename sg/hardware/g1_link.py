@@ -138,7 +138,12 @@ def init_dds(domain_id: int, interface: str | None) -> None:
 
     with _dds_lock:
         if _dds_domain is None:
-            ChannelFactoryInitialize(domain_id, interface)
+            try:
+                ChannelFactoryInitialize(domain_id, interface)
+            except Exception as exc:  # the SDK raises a bare Exception("channel factory init error.")
+                raise ConnectionError(f"DDS on domain {domain_id} interface {interface!r} could not start ({exc}): "
+                                      "check --interface names the network interface wired to the robot "
+                                      "(`ip link`; 'lo' for the simulator bridge)") from exc
             _dds_domain = (domain_id, interface)
         elif _dds_domain != (domain_id, interface):
             raise RuntimeError(f"DDS already initialised on domain {_dds_domain[0]} interface {_dds_domain[1]!r}; "

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sg.types import Detections, Frame
+from sg.core.types import Detections, Frame
 
 YOLO_MODEL_HINT = (
     "export one with Ultralytics on any machine: `pip install ultralytics && yolo export model=yolo11n.pt "

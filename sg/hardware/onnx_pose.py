@@ -24,11 +24,12 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sg.hardware.cameras import D435_COLOR_FOVY_RAD, distance_from_box, distance_from_depth
+from sg.hardware.cameras import distance_from_depth
+from sg.perception.camera_model import D435_COLOR, PinholeCamera
 from sg.hardware.face import face_pose_from_keypoints
 from sg.hardware.onnx_detector import ModelFileError, open_session
-from sg.skeleton import NUM_WHOLEBODY
-from sg.types import Frame, PersonPose, Track
+from sg.core.skeleton import NUM_WHOLEBODY
+from sg.core.types import Frame, PersonPose, Track
 
 RTMW_MODEL_HINT = (
     "download an RTMW whole-body SDK zip on a machine with internet, e.g. "
@@ -48,7 +49,7 @@ class OnnxPoseConfig:
     mean: tuple[float, float, float] = (123.675, 116.28, 103.53)   # RGB order
     std: tuple[float, float, float] = (58.395, 57.12, 57.375)
     color_order: str = "rgb"                    # what the network is fed; see module docstring
-    fovy_rad: float = D435_COLOR_FOVY_RAD       # for the box-height distance fallback
+    camera: PinholeCamera = D435_COLOR          # for the box-height distance fallback (any capture size)
     providers: tuple[str, ...] = ("CUDAExecutionProvider", "CPUExecutionProvider")
     threads: int = 0
 
@@ -150,11 +151,8 @@ class OnnxPoseEstimator:
             xy = locs[i] / in_size * scales[i] + centers[i] - scales[i] / 2.0
             keypoints = np.concatenate([xy, conf[i][:, None]], axis=1).astype(np.float32)
             face = np.array(face_pose_from_keypoints(keypoints), np.float32)
-            if frame.depth is not None:
-                distance = distance_from_depth(frame.depth, track.xyxy, keypoints)
-            else:
-                distance = distance_from_box(track.xyxy, frame.size[1], self.config.fovy_rad)
-            if math.isnan(distance) and frame.depth is not None:
-                distance = distance_from_box(track.xyxy, frame.size[1], self.config.fovy_rad)
+            distance = distance_from_depth(frame.depth, track.xyxy, keypoints) if frame.depth is not None else math.nan
+            if math.isnan(distance):
+                distance = self.config.camera.resized(*frame.size).distance_from_box(track.xyxy)
             poses.append(PersonPose(track.track_id, keypoints, face, np.asarray(track.xyxy, np.float32).copy(), float(distance)))
         return poses

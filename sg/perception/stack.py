@@ -12,36 +12,22 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
-from typing import Protocol, Sequence
 
 import numpy as np
 
 from sg.control.observation import PersonState
+from sg.perception.camera_model import D435_COLOR, PinholeCamera
 from sg.perception.face_presence import FacePresence, FacePresenceConfig
-from sg.perception.interfaces import Detector, PoseEstimator, Tracker
+from sg.core.interfaces import Detector, PoseEstimator, Recognizer, Tracker
 from sg.perception.target import TargetConfig, TargetSelector
 from sg.perception.track_windows import TrackWindows, WindowConfig
-from sg.skeleton import BodyHandLayout
-from sg.types import Frame, PersonPose, Prediction, Track, Window
+from sg.core.types import Frame, PersonPose, Prediction, Track, Window
 
 TIMING_KEYS = ("detection", "tracking", "pose", "recognition", "selection", "total")
 
 
 class FrameError(ValueError):
     """A camera frame the perception stack cannot use."""
-
-
-class RecognizerLike(Protocol):
-    """What the stack needs from ``sg.recognizer.Recognizer`` (contract D)."""
-
-    classes: tuple[str, ...]
-    layout: BodyHandLayout
-    window: int
-    stride: int
-
-    def predict(self, windows: Sequence[Window]) -> list[Prediction]:
-        """One prediction per window, from one batched forward pass."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -54,7 +40,7 @@ class PerceptionConfig:
     confidence_threshold: float = 0.7   # a prediction at least this confident sets the person's confident_label
     keep_lost_s: float = 0.5            # a person unseen this long still appears in ``people``
     forget_s: float = 2.0               # ... and this long, all their state is dropped
-    hfov_rad: float = math.radians(69.4)  # camera field of view for the box-height distance fallback (D435 colour)
+    camera: PinholeCamera = D435_COLOR  # the head camera, for the box-height distance fallback
     person_height_m: float = 1.7        # assumed stature for that fallback; <= 0 disables it
     clock_reset_s: float = 1.0          # time running backwards by more than this means a new clock: start afresh
 
@@ -63,8 +49,6 @@ class PerceptionConfig:
             raise ValueError(f"PerceptionConfig.confidence_threshold: expected [0, 1], got {self.confidence_threshold}")
         if not 0.0 <= self.keep_lost_s <= self.forget_s:
             raise ValueError(f"PerceptionConfig: need 0 <= keep_lost_s <= forget_s, got {self.keep_lost_s}, {self.forget_s}")
-        if not 0.0 < self.hfov_rad < math.pi:
-            raise ValueError(f"PerceptionConfig.hfov_rad: expected (0, pi), got {self.hfov_rad}")
 
 
 @dataclass(frozen=True)
@@ -104,7 +88,7 @@ def validate_frame(frame: Frame) -> None:
         raise FrameError(f"Frame.depth: expected shape {rgb.shape[:2]}, got {np.asarray(frame.depth).shape}")
 
 
-def estimate_distance(pose: PersonPose, frame: Frame, hfov_rad: float, person_height_m: float) -> float:
+def estimate_distance(pose: PersonPose, frame: Frame, camera: PinholeCamera, person_height_m: float) -> float:
     """Metres to the person: the pose's own distance, else median depth in the box centre, else box height."""
     if math.isfinite(pose.distance) and pose.distance > 0:
         return float(pose.distance)
@@ -117,12 +101,9 @@ def estimate_distance(pose: PersonPose, frame: Frame, hfov_rad: float, person_he
         valid = patch[np.isfinite(patch) & (patch > 0)]
         if valid.size:
             return float(np.median(valid))
-    box_h = y2 - y1
-    # A box touching the top or bottom edge is a cropped person: its height says nothing.
-    if person_height_m > 0 and box_h > 1 and y1 > 1 and y2 < h - 1:
-        focal = (w / 2.0) / math.tan(hfov_rad / 2.0)
-        return float(focal * person_height_m / box_h)
-    return float("nan")
+    if (camera.width, camera.height) != (w, h):
+        camera = camera.resized(w, h)
+    return camera.distance_from_box(pose.xyxy, person_height_m)
 
 
 class PerceptionStack:
@@ -133,7 +114,7 @@ class PerceptionStack:
         detector: Detector,
         tracker: Tracker,
         pose_estimator: PoseEstimator,
-        recognizer: RecognizerLike,
+        recognizer: Recognizer,
         config: PerceptionConfig = PerceptionConfig(),
     ):
         self.detector, self.tracker, self.pose_estimator, self.recognizer = detector, tracker, pose_estimator, recognizer
@@ -199,7 +180,7 @@ class PerceptionStack:
                 person.xyxy, person.last_seen = np.asarray(track.xyxy, np.float32), t
         for pose in poses:
             person = self._people.setdefault(pose.track_id, _Person(np.asarray(pose.xyxy, np.float32), t))
-            person.distance = estimate_distance(pose, frame, cfg.hfov_rad, cfg.person_height_m)
+            person.distance = estimate_distance(pose, frame, cfg.camera, cfg.person_height_m)
             self._faces.update(pose.track_id, pose.face, t)
         for window, pred in zip(windows, predictions):
             person = self._people.get(pred.track_id)

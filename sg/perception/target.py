@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from sg.control.observation import PersonState
-from sg.types import BEHAVIOR_MAP, Behavior
+from sg.core.types import BEHAVIOR_MAP, Behavior
 
 _FACE_GATED = frozenset(c for c, (_, needs_face) in BEHAVIOR_MAP.items() if needs_face)
 

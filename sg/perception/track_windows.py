@@ -15,8 +15,8 @@ from typing import Sequence
 
 import numpy as np
 
-from sg.skeleton import HRI_LAYOUT, NUM_WHOLEBODY, BodyHandLayout, split_wholebody
-from sg.types import PersonPose, Window
+from sg.core.skeleton import HRI_LAYOUT, NUM_WHOLEBODY, BodyHandLayout, split_wholebody
+from sg.core.types import PersonPose, Window
 
 
 @dataclass(frozen=True)

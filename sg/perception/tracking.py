@@ -16,7 +16,7 @@ import numpy as np
 import supervision as sv
 import trackers
 
-from sg.types import Detections, Frame, Track
+from sg.core.types import Detections, Frame, Track
 
 
 @dataclass(frozen=True)
@@ -71,7 +71,7 @@ def clean_detections(detections: Detections, size: tuple[int, int] | None = None
 
 
 class BotSortTracker:
-    """BoT-SORT multi-person tracker (implements ``sg.perception.interfaces.Tracker``)."""
+    """BoT-SORT multi-person tracker (implements ``sg.core.interfaces.Tracker``)."""
 
     def __init__(self, config: TrackerConfig = TrackerConfig()):
         self.config = config

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from sg.types import ALL_CLASSES
+from sg.core.types import ALL_CLASSES
 from sim.motion import face
 from sim.motion.hand import SHAPES
 from sim.motion.human import LEFT, RIGHT, SIDE_SIGN, Body, Pose, head_in_chest

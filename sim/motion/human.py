@@ -16,8 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from sg import skeleton as sk
+from sg.core import skeleton as sk
 from sim.motion import face
 from sim.motion.hand import SHAPES, hand_points
 
@@ -162,30 +163,9 @@ class Pose:
         )
 
 
-def rot_x(a: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) rotations about x."""
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
-
-
-def rot_y(a: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) rotations about y."""
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
-
-
-def rot_z(a: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) rotations about z."""
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
 def rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) from (T, 3) roll, pitch, yaw; positive pitch tips +x down, positive roll tips +z to -y."""
-    return rot_z(rpy[:, 2]) @ rot_y(rpy[:, 1]) @ rot_x(rpy[:, 0])
+    """(T, 3, 3) Rz(yaw) Ry(pitch) Rx(roll) from (T, 3) roll, pitch, yaw; positive pitch tips +x down."""
+    return Rotation.from_euler("ZYX", np.asarray(rpy, float)[:, ::-1]).as_matrix()
 
 
 def _apply(rot: np.ndarray, vec: np.ndarray) -> np.ndarray:
@@ -306,6 +286,6 @@ def _leg(out: np.ndarray, body: Body, pose: Pose, pelvis_rot: np.ndarray, side: 
     s = body.foot_length / 0.266
     drop = -body.ankle_height + 0.008
     local = np.array([[0.205 * s, -sign * 0.020 * s, drop], [0.170 * s, sign * 0.035 * s, drop], [-0.055 * s, 0.0, drop]])
-    feet = ankle[:, None, :] + np.einsum("tij,kj->tki", rot_z(yaw), local)
+    feet = ankle[:, None, :] + np.einsum("tij,kj->tki", Rotation.from_euler("z", yaw[:, None]).as_matrix(), local)
     first = 17 if side == LEFT else 20
     out[:, first:first + 3] = feet

@@ -5,7 +5,7 @@ Layout of the ``.npz`` (ARCHITECTURE.md, "Recording"):
 - ``format``: the string ``"sg-recording/1"``;
 - ``joints`` float32 ``(T, 133, 3)``: COCO-WholeBody keypoints in metres, participant frame
   (origin on the floor between the feet at frame 0, +x facing, +y the participant's left, +z up);
-- ``fps`` float in [10, 240]; ``label`` a class of ``sg.types.ALL_CLASSES`` or ``"unlabeled"``;
+- ``fps`` float in [10, 240]; ``label`` a class of ``sg.core.types.ALL_CLASSES`` or ``"unlabeled"``;
 - ``participant`` str; ``phases`` float32 ``(P, 2)`` stroke start/end seconds;
 - ``meta`` a JSON object string (generator, seed, stature_m, handedness, appearance, ...).
 
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sg import skeleton as sk
-from sg.io import atomic_output
-from sg.types import ALL_CLASSES
+from sg.core import skeleton as sk
+from sg.core.io import atomic_output
+from sg.core.types import ALL_CLASSES
 
 FORMAT = "sg-recording/1"
 UNLABELED = "unlabeled"

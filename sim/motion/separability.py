@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from sg.skeleton import HRI_LAYOUT
+from sg.core.skeleton import HRI_LAYOUT
 from sim.motion.gestures import GESTURES, perform
 from sim.motion.participants import make_pool
 from sim.motion.recording import Recording

@@ -17,7 +17,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sg import skeleton as sk
+from sg.core import skeleton as sk
 from sim.motion.gestures import GESTURES, perform
 from sim.motion.participants import Participant
 from sim.motion.recording import Recording

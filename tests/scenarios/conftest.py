@@ -15,8 +15,8 @@ import pytest
 
 from sg.hardware.g1 import G1Robot, G1RobotConfig
 from sg.hardware.g1_link import DryRunLink
-from sg.skeleton import HRI_LAYOUT
-from sg.types import ALL_CLASSES, Command, Detections, Frame, PersonPose, Prediction
+from sg.core.skeleton import HRI_LAYOUT
+from sg.core.types import ALL_CLASSES, Command, Detections, Frame, PersonPose, Prediction
 
 
 class ScriptedRecognizer:

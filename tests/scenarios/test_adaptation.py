@@ -9,7 +9,7 @@ import pytest
 
 from scenarios.adaptation import (PAPER_TABLE4, AdaptationProtocolConfig, format_table4, merge_intervals,
                                   plan_sessions, session_recording, take_intervals)
-from sg.types import ALL_CLASSES
+from sg.core.types import ALL_CLASSES
 
 
 def test_take_intervals_put_idle_around_the_gesture():
@@ -123,7 +123,7 @@ def test_protocol_runs_end_to_end_and_resumes_without_redoing_finished_work(tmp_
     import scenarios.adaptation as protocol
     from scenarios.greeter import ProtocolError
     from sim.dataset import DatasetConfig, build, make_tasks
-    from sg.types import ORIGINAL_CLASSES
+    from sg.core.types import ORIGINAL_CLASSES
 
     rehearsal = build(make_tasks("lab", ORIGINAL_CLASSES, 1, 0, participants=1), ORIGINAL_CLASSES,
                       DatasetConfig(sensing="ground-truth"), workers=1, progress=False)
@@ -174,9 +174,9 @@ def test_table4_marks_a_candidate_the_gate_refused():
 def test_a_deployment_session_runs_the_robots_loop_with_the_miner_and_the_robot_holds_still(tmp_path, monkeypatch):
     import scenarios.adaptation as protocol
     from scenarios.adaptation import Session
-    from sg.loop import GreeterLoop
-    from sg.segments.miner import SegmentMiner
-    from sg.types import Behavior
+    from sg.runtime.loop import GreeterLoop
+    from sg.adaptation.segments.miner import SegmentMiner
+    from sg.core.types import Behavior
 
     passes = []   # the miner of the loop that made each pass
     step = GreeterLoop.step

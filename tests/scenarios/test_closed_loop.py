@@ -75,7 +75,8 @@ def test_a_recording_relabelled_or_rephased_gives_the_same_behaviour():
     import numpy as np
 
     from scenarios.trial import TrialConfig, TrialSpec, make_closed_loop
-    from sg.recognizer import Recognizer
+    from sg.core.assets import DEFAULT_CHECKPOINT
+    from sg.recognition.recognizer import Recognizer
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
 
@@ -83,7 +84,7 @@ def test_a_recording_relabelled_or_rephased_gives_the_same_behaviour():
     take = perform(person, "phone_call", 0, lead_in_s=0.8, jitter_lead_in=False, tail_s=0.5)
     variants = [take, dataclasses.replace(take, label="stop"),
                 dataclasses.replace(take, label="come", phases=np.asarray(take.phases, np.float32) - 0.5)]
-    model = Recognizer.from_checkpoint(Path(__file__).resolve().parents[2] / "assets" / "models" / "default.safetensors")
+    model = Recognizer.from_checkpoint(DEFAULT_CHECKPOINT)
     loop = make_closed_loop(model, sensing="rendered", world_seed=1)
     seen = []
     try:

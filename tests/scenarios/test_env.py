@@ -18,8 +18,8 @@ from scenarios.trial import TrialConfig
 from scenarios.env.replay import TraceReplay
 from scenarios.env.traces import TraceBuilder, TraceError, TraceSet, synthetic_traces
 from sg.hardware.g1 import G1Robot, G1RobotConfig
-from sg.robot import approach_stop_distance
-from sg.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command, Frame
+from sg.control.safety import approach_stop_distance
+from sg.core.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command, Frame
 from sim.robot import SimLink
 
 GREETER = "scenarios.env:SocioGesture/Greeter-v0"
@@ -93,7 +93,7 @@ def _ramp_traces(end_distance: float, box=(300, 100, 340, 400)) -> TraceSet:
     """One 'come' trial whose person walks from 2.2 m to ``end_distance``, seen in ``box``."""
     k = len(ALL_CLASSES)
     builder = TraceBuilder(ALL_CLASSES, 30.0, "ramp",
-                           meta={"window": 16, "stride": 8, "hfov_rad": G1RobotConfig().hfov_rad})
+                           meta={"window": 16, "stride": 8, "hfov_rad": G1RobotConfig().camera.hfov_rad})
     builder.begin_trial(gesture="come", participant="P", take=0, facing=0.0, distance0=2.2,
                         stroke=(0.5, 1.5), onset=0.4, end=1.8, duration=5.0)
     probs = np.full(k, 0.02, np.float32)
@@ -222,7 +222,7 @@ def test_same_seed_same_episode(env_id, action_of, trace_path):
 
 
 def test_params_env_scores_the_paper_policy_like_its_metrics(trace_path):
-    from policies.conservative import ConservativeParams
+    from sg.control.conservative import ConservativeParams
 
     env = gym.make(PARAMS, traces=trace_path).unwrapped
     classes = env.classes
@@ -318,7 +318,7 @@ def test_full_mode_check_env_and_camera_render(scripted):
 @pytest.mark.slow
 def test_fast_mode_replays_full_mode_trials_faithfully(scripted, tmp_path):
     """Record traces in full mode, then run the paper's policy in both modes: the same trials."""
-    from policies.conservative import ConservativeParams
+    from sg.control.conservative import ConservativeParams
     from scenarios.env.live import FullModeConfig
     from scenarios.env.traces import record_traces
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from scenarios.trial import TrialConfig, TrialSpec, make_closed_loop
-from sg.types import APPROACHING_BEHAVIORS, Behavior, Detections
+from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Detections
 
 pytestmark = pytest.mark.slow
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scenarios.metrics import WindowScore, expected_behavior, recognized_class, score_trial, summarize, windows_inside
-from sg.types import ALL_CLASSES, Behavior
+from sg.core.types import ALL_CLASSES, Behavior
 
 K = len(ALL_CLASSES)
 

@@ -6,10 +6,9 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from scenarios.metrics import WindowScore, score_trial
+from scenarios.metrics import WindowScore, score_trial, summarize
 from scenarios.report import PAPER_TABLE5, RunFolder, format_table5
-from scenarios.metrics import summarize
-from sg.types import ALL_CLASSES, Behavior
+from sg.core.types import ALL_CLASSES, Behavior
 
 
 def record(i, gesture, recognized, action):

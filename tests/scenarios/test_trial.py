@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from policies.conservative import ConservativeParams, ConservativePolicy
+from sg.control.conservative import ConservativeParams, ConservativePolicy
 from scenarios.trial import (TrialConfig, TrialSpec, gesture_end, gesture_onset, lead_in, placement, run_trial,
                              stroke_span)
-from sg.loop import GreeterLoop
+from sg.runtime.loop import GreeterLoop
 from sg.perception.stack import PerceptionStack
 from sg.perception.tracking import BotSortTracker
 from sim.motion.recording import Recording

@@ -3,13 +3,13 @@
 import cv2
 import numpy as np
 
-from policies.conservative import ConservativePolicy
+from sg.control.conservative import ConservativePolicy
 from scenarios.trial import TrialConfig, TrialSpec, run_trial
 from scenarios.visualize import SKELETON_EDGES, RerunTrialLogger, VideoTrialWriter, draw_overlays, merge_rrd
-from sg.loop import GreeterLoop
+from sg.runtime.loop import GreeterLoop
 from sg.perception.stack import PerceptionStack
 from sg.perception.tracking import BotSortTracker
-from sg.types import ALL_CLASSES
+from sg.core.types import ALL_CLASSES
 from sim.motion.recording import Recording
 
 
@@ -78,7 +78,7 @@ def test_video_has_every_frame_with_overlays(tmp_path, kinematic_world, scripted
 def test_overlay_draws_boxes_and_skeleton_edges():
     from types import SimpleNamespace
 
-    from sg.types import PersonPose, Track
+    from sg.core.types import PersonPose, Track
 
     kp = np.zeros((133, 3), np.float32)
     kp[:, 0], kp[:, 1], kp[:, 2] = np.linspace(100, 500, 133), np.linspace(100, 400, 133), 1.0

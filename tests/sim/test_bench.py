@@ -15,11 +15,16 @@ from sim.world import WorldConfig
 
 def test_bench_times_every_part_for_several_people():
     times = run(2, 3, WorldConfig(max_people=2))
-    summary = summarize(times)
     for part in PARTS + ("total", "cpu"):
-        assert summary[part]["median_ms"] >= 0.0
+        assert times[part].shape == (3,) and (times[part] > 0).all(), part   # every part did work every frame
     np.testing.assert_allclose(times["total"], sum(times[p] for p in PARTS))
-    assert summary["render"]["median_ms"] > 0.0
+    assert (times["total"] > times["render"]).all()
+
+
+def test_summary_is_median_and_p95_in_milliseconds():
+    summary = summarize({"render": np.array([0.001, 0.002, 0.003, 0.010])})
+    assert summary["render"]["median_ms"] == pytest.approx(2.5)
+    assert summary["render"]["p95_ms"] == pytest.approx(np.percentile([1, 2, 3, 10], 95))
 
 
 def test_bench_cli_writes_json(tmp_path, capsys):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import sim.dataset as dataset_module
-from sg.types import ALL_CLASSES, ORIGINAL_CLASSES
-from sg.windows import WindowDataset
+from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES
+from sg.recognition.windows import WindowDataset
 from sim.dataset import (DatasetConfig, Task, build, gesture_spans, in_span, keep_idle, lead_in_of, main,
                          make_tasks, window_labels)
 from sim.motion.recording import save_recording

@@ -20,7 +20,7 @@ if "unitree_sdk2py.b2" not in sys.modules:
 pytest.importorskip("unitree_sdk2py.core.channel", exc_type=ImportError)
 
 from sg.hardware.g1_link import TASK_WAVE  # noqa: E402
-from sg.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402
+from sg.core.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402
 from sim.dds_bridge import DdsBridgeConfig, attach_dds_robot  # noqa: E402
 from sim.world import PersonSpec, World, WorldConfig  # noqa: E402
 
@@ -32,7 +32,7 @@ CONFIG = DdsBridgeConfig(domain_id=100 + os.getpid() % 100, interface="lo")
 def _stop_recognizer(stop_from: float):
     """Recognizer stand-in: confident "come" before ``stop_from`` (world time), confident "stop" after."""
 
-    from sg.skeleton import HRI_LAYOUT
+    from sg.core.skeleton import HRI_LAYOUT
 
     class Scripted:
         classes, layout, window, stride, version = ALL_CLASSES, HRI_LAYOUT, 16, 8, "scripted"
@@ -58,8 +58,8 @@ def dds_world():
 
 def test_closed_loop_stop_gesture_halts_the_simulated_robot_over_dds(dds_world):
     """sg's one loop with world.robot = the real backend over DDS: beckon, then stop mid-approach."""
-    from policies.conservative import ConservativePolicy
-    from sg.loop import GreeterLoop
+    from sg.control.conservative import ConservativePolicy
+    from sg.runtime.loop import GreeterLoop
     from sg.perception.stack import PerceptionStack
     from sg.perception.tracking import BotSortTracker
     from sim.motion.gestures import perform
@@ -120,7 +120,7 @@ def test_lowstate_goes_out_and_arm_sdk_comes_in_over_dds(dds_world):
     from unitree_sdk2py.core.channel import ChannelSubscriber
     from unitree_sdk2py.idl.unitree_hg.msg.dds_ import LowState_
 
-    from sim.g1 import JOINT_NAMES
+    from sg.hardware.g1_motions import JOINT_NAMES
 
     world = dds_world
     robot = attach_dds_robot(world, CONFIG)

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from sg.g1_motions import ARM_MOTIONS, JOINT_NAMES, STAND_CTRL
+from sg.hardware.g1_motions import ARM_MOTIONS, JOINT_NAMES, STAND_CTRL
 from sg.hardware.g1 import G1Robot
 from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
-from sg.robot import SOCIAL_DISTANCE_M, approach_stop_distance
-from sg.types import Behavior, Command, Frame, Track
+from sg.control.safety import SOCIAL_DISTANCE_M, approach_stop_distance
+from sg.core.types import Behavior, Command, Frame, Track
 from sim.robot import RPC_NOT_IMPLEMENTED, SHAKE_HOLD_S, SimLink, SimLinkConfig
 from sim.world import PersonSpec, World, WorldConfig
 
@@ -195,8 +195,8 @@ def test_the_world_robot_is_the_real_g1_code_over_a_link_that_knows_no_people(wo
     robot = world.robot
     assert isinstance(robot, G1Robot) and isinstance(robot.link, SimLink)
     assert robot.config.max_forward_speed == 0.3                       # the real G1's cautious walk
-    assert robot.config.image_width == world.config.width
-    assert robot.config.hfov_rad == pytest.approx(math.radians(world.camera.intrinsics.hfov_deg))
+    assert robot.config.camera == world.camera.intrinsics
+    assert robot.config.camera.width == world.config.width
     assert all(not isinstance(v, World) and not callable(v) for v in vars(robot.link).values())
     assert not hasattr(world.detector, "last_boxes") and not hasattr(world.detector, "last_t")
     assert not hasattr(world.pose_estimator, "track_person")

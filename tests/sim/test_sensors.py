@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sg import skeleton as sk
-from sg.types import Track
+from sg.core import skeleton as sk
+from sg.core.types import Track
 from sim.scene import PropSpec
 from sim.sensors import SensorError, SegmentationDetector
 from sim.world import PersonSpec, World, WorldConfig

@@ -6,9 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sg.perception.interfaces import Camera, Detector, PoseEstimator
-from sg.robot import Robot
-from sg.types import Track
+from sg.core.interfaces import Camera, Detector, PoseEstimator, Robot
+from sg.core.types import Track
 from sim.world import PersonSpec, World, WorldConfig, WorldError
 
 
@@ -159,7 +158,7 @@ def test_missing_gl_backend_gives_a_clear_error(monkeypatch, standing_recording)
     with World(WorldConfig(), seed=0) as w:
         w.reset([PersonSpec(standing_recording, 2.0, 0.0)])
         monkeypatch.setattr(camera.mujoco, "Renderer", broken)
-        with pytest.raises(camera.CameraError, match="MUJOCO_GL"):
+        with pytest.raises(camera.RenderError, match="MUJOCO_GL"):
             w.camera.read()
 
 

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from sg.control import GreeterObservation, PersonState, make_observation
-from sg.types import RobotState
+from sg.core.types import RobotState
 
 
 def _person(tid):

@@ -16,10 +16,9 @@ from sg.hardware.cameras import (
     OpenCVCameraConfig,
     RealSenseCamera,
     RealSenseCameraConfig,
-    distance_from_box,
     distance_from_depth,
 )
-from sg.perception.interfaces import Camera
+from sg.core.interfaces import Camera
 
 COLORS_RGB = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (0, 255, 255)]
 
@@ -203,10 +202,3 @@ def test_distance_from_depth_uses_torso_keypoints_then_the_box_centre():
     assert distance_from_depth(depth_kp, box, kp) == pytest.approx(1.8)
     assert np.isnan(distance_from_depth(np.zeros((480, 640), np.float32), box))
 
-
-def test_distance_from_box_follows_the_pinhole_model():
-    near = distance_from_box(np.array([0, 0, 10, 400]), 480)
-    far = distance_from_box(np.array([0, 0, 10, 200]), 480)
-    assert far == pytest.approx(2 * near)
-    assert near == pytest.approx(240 / np.tan(np.radians(42.5) / 2) * 1.7 / 400)
-    assert np.isnan(distance_from_box(np.array([0, 0, 10, 0]), 480))

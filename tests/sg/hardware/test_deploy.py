@@ -1,10 +1,9 @@
-"""``python -m sg.deploy`` end to end on a recorded video, tiny ONNX models, a small checkpoint and a dry-run G1."""
+"""``python -m sg.hardware.deploy`` end to end on a recorded video, tiny ONNX models, a small checkpoint and a dry-run G1."""
 
 from __future__ import annotations
 
 import csv
 import json
-import textwrap
 
 import cv2
 import numpy as np
@@ -12,7 +11,9 @@ import pytest
 
 pytest.importorskip("onnxruntime")
 
-from sg.deploy import DeployError, main, resolve_policy  # noqa: E402
+from sg.core.types import Behavior, Command  # noqa: E402
+from sg.hardware.deploy import main  # noqa: E402
+from sg.runtime.backends import POLICIES, BackendConfig, BackendError, create  # noqa: E402
 
 N_FRAMES = 40
 
@@ -31,28 +32,27 @@ def session_video(tmp_path_factory):
     return path
 
 
+class EagerPolicy:
+    """Approaches the target at its first prediction: a policy backend added by one registry line."""
+
+    def __init__(self):
+        self.done = False
+
+    def reset(self):
+        self.done = False
+
+    def decide(self, obs, now):
+        p = obs.target_person
+        if self.done or p is None or p.prediction is None:
+            return None
+        self.done = True
+        return Command(Behavior.APPROACH, now, p.track_id, p.distance, reason="eager")
+
+
 @pytest.fixture()
-def eager_policy(tmp_path, monkeypatch):
-    """An importable policy module that approaches the target at its first prediction: the dotted-path lookup's test subject."""
-    (tmp_path / "eager_policy.py").write_text(textwrap.dedent('''
-        from sg.types import Behavior, Command
-
-        class EagerPolicy:
-            def __init__(self):
-                self.done = False
-
-            def reset(self):
-                self.done = False
-
-            def decide(self, obs, now):
-                p = obs.target_person
-                if self.done or p is None or p.prediction is None:
-                    return None
-                self.done = True
-                return Command(Behavior.APPROACH, now, p.track_id, p.distance, reason="eager")
-    '''))
-    monkeypatch.syspath_prepend(str(tmp_path))
-    return "eager_policy:EagerPolicy"
+def eager_policy(monkeypatch):
+    monkeypatch.setitem(POLICIES, "eager", lambda config, ctx: EagerPolicy())
+    return "eager"
 
 
 def _args(video, yolo, rtmw, ckpt, out, *extra):
@@ -73,7 +73,7 @@ def test_deploy_replays_a_video_and_writes_the_run_folder(tmp_path, session_vide
     for name in ("config.json", "commands.csv", "frames.csv", "summary.json", "report.md"):
         assert (folder / name).is_file(), name
     config = json.loads((folder / "config.json").read_text())
-    assert config["policy"] == "policies.conservative:ConservativePolicy"
+    assert config["policy"] == "conservative"
     assert config["policy_params_resolved"]["threshold"] == 0.7 and config["dry_run"] is True
     with open(folder / "frames.csv") as f:
         frames = list(csv.DictReader(f))
@@ -88,7 +88,7 @@ def test_deploy_replays_a_video_and_writes_the_run_folder(tmp_path, session_vide
     assert (folder / "segments").is_dir()
 
 
-def test_policy_by_dotted_path_drives_the_dry_run_robot_deterministically(tmp_path, session_video, yolo_path, rtmw_path,
+def test_a_registered_policy_drives_the_dry_run_robot_deterministically(tmp_path, session_video, yolo_path, rtmw_path,
                                                                           checkpoint, eager_policy, caplog):
     caplog.set_level("INFO", logger="sg.hardware.g1")
     runs = []
@@ -111,21 +111,21 @@ def test_missing_model_file_is_a_clear_error(tmp_path, session_video, rtmw_path,
     assert not (tmp_path / "runs").exists()  # nothing was started
 
 
-def test_resolve_policy_errors_name_the_problem(tmp_path):
-    with pytest.raises(DeployError, match="cannot import module 'no_such_module'"):
-        resolve_policy("no_such_module:Policy")
-    with pytest.raises(DeployError, match="has no attribute 'Nope'"):
-        resolve_policy("policies.conservative:Nope")
-    with pytest.raises(DeployError, match="file not found"):
-        resolve_policy("policies.conservative:ConservativePolicy", str(tmp_path / "none.json"))
+def test_policy_errors_name_the_problem(tmp_path, session_video, yolo_path, rtmw_path, checkpoint, capsys):
+    with pytest.raises(BackendError, match=r"BackendConfig.policy: unknown backend 'nope'; registered: .*conservative"):
+        create("policy", "nope", BackendConfig())
+    rc = main(_args(session_video, yolo_path, rtmw_path, checkpoint, tmp_path / "runs",
+                    "--policy-params", str(tmp_path / "none.json")))
+    assert rc == 2 and "none.json: file not found" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
 
 
-def test_resolve_policy_loads_params_through_the_params_type(tmp_path):
-    from policies.conservative import ConservativeParams
+def test_policy_params_file_reaches_the_policy(tmp_path):
+    from sg.control.conservative import ConservativeParams
 
     path = tmp_path / "params.json"
     ConservativeParams(threshold=0.9, cooldown_s=3.0).save(path)
-    policy = resolve_policy("policies.conservative:ConservativePolicy", str(path))
+    policy = create("policy", "conservative", BackendConfig(policy_params=str(path)))
     assert policy.params.threshold == 0.9 and policy.params.cooldown_s == 3.0
 
 

@@ -10,8 +10,9 @@ import pytest
 
 from sg.hardware.g1 import G1Robot, G1RobotConfig, upper_body_targets
 from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, DryRunLink
-from sg.robot import Robot, approach_stop_distance
-from sg.types import Behavior, Command
+from sg.core.interfaces import Robot
+from sg.control.safety import approach_stop_distance
+from sg.core.types import Behavior, Command
 
 DT = 1.0 / 30.0
 

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from sg.perception.camera_model import PinholeCamera
 from sg.perception.stack import FrameError, PerceptionConfig, PerceptionStack, estimate_distance
 from sg.perception.tracking import BotSortTracker
-from sg.skeleton import HRI_LAYOUT
-from sg.types import ALL_CLASSES, Detections, Frame, PersonPose, Prediction
+from sg.core.skeleton import HRI_LAYOUT
+from sg.core.types import ALL_CLASSES, Detections, Frame, PersonPose, Prediction
 
 W, H = 640, 480
 FPS = 30.0
@@ -167,19 +168,20 @@ def test_bad_frames_raise_frame_error_naming_the_field(bad, field):
 def test_distance_from_pose_then_depth_then_box_height():
     frame = _frame(0, depth=np.full((H, W), 3.2, np.float32))
     pose = PersonPose(0, np.zeros((133, 3), np.float32), np.zeros(3, np.float32), np.float32([100, 100, 200, 400]))
-    assert estimate_distance(pose, frame, math.radians(69.4), 1.7) == pytest.approx(3.2)
+    camera = PinholeCamera.from_hfov(W, H, math.radians(69.4))
+    assert estimate_distance(pose, frame, camera, 1.7) == pytest.approx(3.2)
     no_depth = _frame(0)
     focal = 320 / math.tan(math.radians(69.4) / 2)
-    assert estimate_distance(pose, no_depth, math.radians(69.4), 1.7) == pytest.approx(focal * 1.7 / 300)
+    assert estimate_distance(pose, no_depth, camera, 1.7) == pytest.approx(focal * 1.7 / 300)
     cropped = PersonPose(0, pose.keypoints, pose.face, np.float32([100, 0, 200, 400]))
-    assert math.isnan(estimate_distance(cropped, no_depth, math.radians(69.4), 1.7))
+    assert math.isnan(estimate_distance(cropped, no_depth, camera, 1.7))
     known = PersonPose(0, pose.keypoints, pose.face, pose.xyxy, distance=1.4)
-    assert estimate_distance(known, frame, math.radians(69.4), 1.7) == 1.4
+    assert estimate_distance(known, frame, camera, 1.7) == 1.4
 
 
 def test_the_real_recognizer_plugs_in_unchanged():
-    from sg.model import DualStreamGCN, ModelConfig
-    from sg.recognizer import Recognizer
+    from sg.recognition.model import DualStreamGCN, ModelConfig
+    from sg.recognition.recognizer import Recognizer
 
     torch.manual_seed(0)
     torch.set_num_threads(1)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from sg.perception.track_windows import TrackWindows, WindowConfig
-from sg.skeleton import HRI_LAYOUT, NTU_LAYOUT
-from sg.types import PersonPose
+from sg.core.skeleton import HRI_LAYOUT, NTU_LAYOUT
+from sg.core.types import PersonPose
 
 FPS = 30.0
 

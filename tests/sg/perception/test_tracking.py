@@ -4,9 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
-from sg.perception.interfaces import Tracker
+from sg.core.interfaces import Tracker
 from sg.perception.tracking import BotSortTracker, TrackerConfig, clean_detections
-from sg.types import Detections, Frame
+from sg.core.types import Detections, Frame
 
 W, H = 640, 480
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sg import skeleton as sk
-from sg.types import ALL_CLASSES
+from sg.core import skeleton as sk
+from sg.core.types import ALL_CLASSES
 from sim.motion.gestures import GESTURE_SECONDS, GESTURES, GestureError, perform
 from sim.motion.participants import Participant, make_pool
 from sim.motion.recording import Recording, save_recording, validate_recording

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sg import skeleton as sk
+from sg.core import skeleton as sk
 from sim.motion.hand import SHAPES, TIP, hand_points
 from sim.motion.human import Body, Pose, forward_kinematics, two_link
 

@@ -1,0 +1,1 @@
+"""What every part of ``sg`` shares: data types, interfaces, the skeleton layout, file writing, shipped assets."""

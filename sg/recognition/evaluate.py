@@ -1,0 +1,337 @@
+"""Recognition and occlusion-robustness evaluation (protocol P1; paper Tables 1 and 6).
+
+``evaluate_model`` scores one model on one window set: clean accuracy, the three structured
+occlusions (Hand, Arm, Temporal-Hand) and random masking R20/R40/R60, each occlusion with
+independent realizations (3 by default). ``loso`` runs leave-one-subject-out folds for several
+training modes as independent jobs (local processes, or a Ray cluster when asked), and
+reports clean accuracy as mean +- std over folds and each occlusion as mean +- std over the
+realizations of the accuracy pooled over all held-out windows, exactly the layout of Table 1.
+
+``python -m sg.recognition.evaluate --data windows.npz --checkpoint model.safetensors`` scores a model,
+including its calibration (``calibration_summary``: expected calibration error, 15 equal-width
+bins, with the checkpoint's temperature and without it, and the reliability diagram
+``reliability.png``); ``python -m sg.recognition.evaluate --data windows.npz --loso`` runs P1. Both write
+JSON and Markdown.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from sg.recognition.checkpoint import CheckpointError, load_model, temperature_of
+from sg.recognition.features import FeatureConfig, as_tensor, derive_channels, normalize
+from sg.recognition.losses import TRAINING_MODES
+from sg.recognition.model import DualStreamGCN, ModelConfig
+from sg.recognition.occlusion import OcclusionConfig, corrupt
+from sg.recognition.windows import WindowDataset, WindowDatasetError
+
+# Column name -> (corruption mode, fixed random ratio or None); None mode = clean.
+COLUMNS: dict[str, tuple[str | None, float | None]] = {
+    "clean": (None, None),
+    "hand": ("hand", None),
+    "arm": ("arm", None),
+    "temporal_hand": ("temporal_hand", None),
+    "r20": ("random", 0.2),
+    "r40": ("random", 0.4),
+    "r60": ("random", 0.6),
+}
+COLUMN_TITLES = {"clean": "Clean", "hand": "Hand", "arm": "Arm", "temporal_hand": "Temporal-Hand",
+                 "r20": "R20", "r40": "R40", "r60": "R60"}
+MODE_TITLES = {"standard": "Standard", "occlusion_aug": "Occlusion Aug.", "occlusion_consistency": "Occlusion Consistency"}
+
+
+def predict_dataset(model: DualStreamGCN, dataset: WindowDataset, *, column: str = "clean", seed: int = 0,
+                    features: FeatureConfig = FeatureConfig(), occlusion: OcclusionConfig = OcclusionConfig(),
+                    batch_size: int = 256) -> np.ndarray:
+    """Fused top-1 predictions (N,) for a dataset, clean or under one occlusion column."""
+    if column not in COLUMNS:
+        raise ValueError(f"unknown evaluation column {column!r}; choose from {list(COLUMNS)}")
+    mode, ratio = COLUMNS[column]
+    layout = model.layout
+    body, hands = normalize(as_tensor(dataset.body), as_tensor(dataset.hands), features)
+    face = as_tensor(dataset.face)
+    if mode is not None:
+        gen = torch.Generator().manual_seed(int(seed))
+        body, hands = corrupt(body, hands, layout, gen, occlusion, mode=mode, ratio=ratio)
+    model.eval()
+    preds = []
+    with torch.inference_mode():
+        for s in range(0, len(dataset), batch_size):
+            sl = slice(s, s + batch_size)
+            feats = derive_channels(body[sl], hands[sl], face[sl], layout, features)
+            preds.append(model(*feats)[0].argmax(-1).numpy())
+    return np.concatenate(preds) if preds else np.zeros((0,), np.int64)
+
+
+def evaluate_counts(model: DualStreamGCN, dataset: WindowDataset, realizations: int = 3, seed: int = 0,
+                    columns: Sequence[str] = tuple(COLUMNS), features: FeatureConfig = FeatureConfig(),
+                    occlusion: OcclusionConfig = OcclusionConfig()) -> dict:
+    """Correct-window counts: {"n": N, "clean": [c], "<occlusion>": [c_r for each realization]}."""
+    out: dict = {"n": len(dataset)}
+    for ci, col in enumerate(columns):
+        reps = 1 if col == "clean" else realizations
+        out[col] = []
+        for r in range(reps):
+            pred = predict_dataset(model, dataset, column=col, seed=seed + 1000 * r + 17 * ci,
+                                   features=features, occlusion=occlusion)
+            out[col].append(int((pred == dataset.label).sum()))
+    return out
+
+
+def _mean_std(values: Sequence[float]) -> dict:
+    v = np.asarray(values, np.float64)
+    return {"mean": float(v.mean()) if v.size else float("nan"), "std": float(v.std()) if v.size else float("nan"),
+            "values": [float(x) for x in v]}
+
+
+def evaluate_model(model: DualStreamGCN, dataset: WindowDataset, realizations: int = 3, seed: int = 0,
+                   features: FeatureConfig = FeatureConfig()) -> dict:
+    """Accuracy (0..1) per column; occlusion columns as mean/std over realizations."""
+    counts = evaluate_counts(model, dataset, realizations, seed, features=features)
+    n = max(1, counts["n"])
+    return {col: _mean_std([c / n for c in counts[col]]) for col in COLUMNS} | {"n": counts["n"]}
+
+
+def calibration_summary(model: DualStreamGCN, dataset: WindowDataset, temperature: float = 1.0,
+                        features: FeatureConfig = FeatureConfig(), diagram: str | os.PathLike | None = None,
+                        title: str = "") -> dict:
+    """ECE (15 bins) of the fused head with ``temperature`` and at T = 1, mean confidence, the
+    per-bin table; writes the reliability diagram to ``diagram`` when given."""
+    from sg.recognition.calibration import nll, reliability, reliability_diagram, softmax
+    from sg.recognition.calibration import dataset_logits
+
+    fused, _, _ = dataset_logits(model, dataset, features)
+    raw, cal = softmax(fused), softmax(fused, temperature)
+    r_raw, r_cal = reliability(raw, dataset.label), reliability(cal, dataset.label)
+    if diagram is not None:
+        curves = [("T = 1", raw)] + ([(f"T = {temperature:.3f}", cal)] if temperature != 1.0 else [])
+        reliability_diagram(diagram, dataset.label, curves, title=title)
+    return {"temperature": float(temperature), "ece": r_cal.ece, "ece_uncalibrated": r_raw.ece,
+            "nll": nll(fused, dataset.label, temperature), "nll_uncalibrated": nll(fused, dataset.label),
+            "mean_confidence": float(cal.max(1).mean()) if len(cal) else float("nan"),
+            "mean_confidence_uncalibrated": float(raw.max(1).mean()) if len(raw) else float("nan"),
+            "reliability": r_cal.to_dict(), "reliability_uncalibrated": r_raw.to_dict()}
+
+
+def _fold_job(job: dict) -> dict:
+    """One LOSO fold: train on all subjects but one, evaluate on it (runs in a worker process)."""
+    from sg.recognition.train import TrainConfig, train
+
+    torch.set_num_threads(job["threads"])
+    data = WindowDataset.load(job["data"])
+    held = data.subject == job["subject"]
+    config: TrainConfig = job["config"]
+    out = Path(job["out"])
+    final = out / "model.safetensors"
+    if not final.exists():
+        train(data.subset(~held), config, out, progress=False, extra_metadata={"loso_held_out": job["subject"]})
+    model, _ = load_model(final)
+    counts = evaluate_counts(model, data.subset(held), job["realizations"], job["seed"], features=config.features)
+    return {"mode": job["mode"], "subject": job["subject"], "counts": counts}
+
+
+def _run_jobs(jobs: list[dict], workers: int, use_ray: bool, progress: bool) -> list[dict]:
+    if use_ray:
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("--ray needs Ray: pip install 'sociogesture-sim[ray]' (or pip install ray)") from None
+        if not ray.is_initialized():
+            ray.init(address=os.environ.get("RAY_ADDRESS"))
+        remote = ray.remote(num_cpus=jobs[0]["threads"])(_fold_job)
+        return ray.get([remote.remote(j) for j in jobs])
+    if workers <= 1:
+        before = torch.get_num_threads()
+        try:
+            return [_fold_job(j) for j in jobs]
+        finally:
+            torch.set_num_threads(before)
+    results = []
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_fold_job, j) for j in jobs]
+        it = futures
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(futures, desc="LOSO folds", dynamic_ncols=True)
+        for f in it:
+            results.append(f.result())
+    return results
+
+
+def aggregate_loso(results: list[dict], modes: Sequence[str]) -> dict:
+    """Table 1/6 numbers: clean mean/std over folds; occlusions mean/std over pooled realizations."""
+    table: dict = {}
+    for mode in modes:
+        rows = [r for r in results if r["mode"] == mode]
+        if not rows:
+            continue
+        n_total = sum(r["counts"]["n"] for r in rows)
+        entry = {"folds": len(rows), "windows": n_total,
+                 "clean": _mean_std([r["counts"]["clean"][0] / max(1, r["counts"]["n"]) for r in rows]),
+                 "per_fold_clean": {r["subject"]: r["counts"]["clean"][0] / max(1, r["counts"]["n"]) for r in rows}}
+        for col in COLUMNS:
+            if col == "clean":
+                continue
+            reps = len(rows[0]["counts"][col])
+            entry[col] = _mean_std([sum(r["counts"][col][k] for r in rows) / max(1, n_total) for k in range(reps)])
+        table[mode] = entry
+    return table
+
+
+def markdown_table(table: dict) -> str:
+    """Tables 1 and 6 layout, accuracies in percent as mean +- std."""
+    cols = list(COLUMNS)
+    lines = ["| Training | " + " | ".join(COLUMN_TITLES[c] for c in cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for mode, entry in table.items():
+        cells = [f"{100 * entry[c]['mean']:.1f} ± {100 * entry[c]['std']:.1f}" for c in cols]
+        lines.append(f"| {MODE_TITLES.get(mode, mode)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def loso(dataset: WindowDataset, config, out_dir: str | os.PathLike, *, modes: Sequence[str] = TRAINING_MODES,
+         subjects: Sequence[str] | None = None, realizations: int = 3, seed: int = 0, workers: int | None = None,
+         threads: int | None = None, use_ray: bool = False, progress: bool = True) -> dict:
+    """Leave-one-subject-out P1 for each training mode; writes loso.json and loso.md in ``out_dir``.
+
+    Jobs (mode x held-out subject) run in ``workers`` processes (default: one per CPU core) with
+    ``threads`` torch threads each (default: cores / workers), or as Ray tasks with ``use_ray``.
+    A fold whose model already exists in ``out_dir`` is evaluated without retraining.
+    """
+    from sg.recognition.train import select_classes
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dataset = select_classes(dataset, config.classes)
+    config = replace(config, classes=None)
+    all_subjects = sorted(set(dataset.subject.tolist()))
+    subjects = list(subjects) if subjects else all_subjects
+    unknown = sorted(set(subjects) - set(all_subjects))
+    if unknown:
+        raise ValueError(f"loso: subjects {unknown} not in the dataset (has {all_subjects})")
+    if len(all_subjects) < 2:
+        raise ValueError(f"loso: need at least 2 subjects, the dataset has {all_subjects}")
+    data_path = out / "windows.npz"
+    dataset.save(data_path)
+    cpus = os.cpu_count() or 1
+    n_jobs = len(subjects) * len(modes)
+    workers = workers or min(n_jobs, cpus)
+    threads = threads or max(1, cpus // max(1, workers))
+    jobs = [{"mode": m, "subject": s, "data": str(data_path), "config": replace(config, mode=m, threads=threads),
+             "out": str(out / "folds" / m / s), "realizations": realizations, "seed": seed, "threads": threads}
+            for m in modes for s in subjects]
+    results = _run_jobs(jobs, workers, use_ray, progress)
+    table = aggregate_loso(results, modes)
+    report = {"protocol": "P1 LOSO", "classes": list(dataset.classes), "subjects": subjects,
+              "realizations": realizations, "seed": seed, "train_config": config.to_dict(),
+              "dataset_sha256": dataset.sha256(), "table": table, "folds": results}
+    _write(out / "loso.json", json.dumps(report, indent=2))
+    _write(out / "loso.md", "# P1: LOSO recognition and occlusion robustness (simulation)\n\n"
+           f"{len(subjects)} folds, {len(dataset.classes)} classes ({', '.join(dataset.classes)}), "
+           f"{len(dataset)} windows. Clean: mean ± std over folds. Occlusions: mean ± std over {realizations} "
+           "realizations of the accuracy pooled over all held-out windows. Percent.\n\n" + markdown_table(table) + "\n")
+    return report
+
+
+def _write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sg.recognition.evaluate`` argument parser."""
+    p = argparse.ArgumentParser(prog="python -m sg.recognition.evaluate",
+                                description="Evaluate recognition and occlusion robustness (P1, paper Tables 1 and 6).")
+    p.add_argument("--data", required=True, help="windows to evaluate on / run LOSO over (.npz, sg-windows/1)")
+    p.add_argument("--out", required=True, help="output folder for eval.json/eval.md or loso.json/loso.md")
+    p.add_argument("--checkpoint", default=None, help="score this trained model on --data (no training)")
+    p.add_argument("--loso", action="store_true", help="run leave-one-subject-out training + evaluation")
+    p.add_argument("--modes", default=",".join(TRAINING_MODES), help="LOSO training modes, comma-separated")
+    p.add_argument("--subjects", default="", help="LOSO: held-out subjects to run (default: all)")
+    p.add_argument("--classes", default="", help="LOSO: class names or a count N for the first N (default all)")
+    p.add_argument("--config", choices=("paper", "small"), default="paper", help="LOSO model size")
+    p.add_argument("--epochs", type=int, default=80, help="LOSO training epochs per fold (default 80)")
+    p.add_argument("--batch-size", type=int, default=64, help="LOSO batch size (default 64)")
+    p.add_argument("--lr", type=float, default=0.05, help="LOSO peak learning rate (default 0.05)")
+    p.add_argument("--train-seed", type=int, default=42, help="LOSO training seed (default 42)")
+    p.add_argument("--realizations", type=int, default=3, help="independent realizations per occlusion (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the occlusion realizations (default 0)")
+    p.add_argument("--workers", type=int, default=0, help="parallel fold processes (default: one per CPU core)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads per fold process, or for --checkpoint scoring (default: cores / workers; "
+                        "auto for scoring)")
+    p.add_argument("--ray", action="store_true", help="run the folds on a Ray cluster (RAY_ADDRESS, or local Ray)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point."""
+    args = build_parser().parse_args(argv)
+    if bool(args.checkpoint) == bool(args.loso):
+        print("error: give exactly one of --checkpoint or --loso", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        data = WindowDataset.load(args.data)
+        if args.checkpoint:
+            from sg.recognition.train import auto_threads
+            torch.set_num_threads(args.threads or auto_threads())
+            model, meta = load_model(args.checkpoint)
+            if list(meta["classes"]) != list(data.classes):
+                from sg.recognition.train import select_classes
+                data = select_classes(data, tuple(meta["classes"]))
+            features = FeatureConfig(**meta.get("feature_config", {}))
+            result = evaluate_model(model, data, args.realizations, args.seed, features)
+            t = temperature_of(meta, args.checkpoint)
+            cal = calibration_summary(model, data, t, features, diagram=out / "reliability.png",
+                                      title=f"{Path(args.checkpoint).name} on {Path(args.data).name}: {len(data)} windows")
+            report = {"checkpoint": str(args.checkpoint), "weights_sha256": meta["weights_sha256"], "data": args.data,
+                      "classes": meta["classes"], "result": result, "calibration": cal}
+            _write(out / "eval.json", json.dumps(report, indent=2))
+            md = markdown_table({meta.get("train_config", {}).get("mode", "model"): result})
+            cal_md = (f"Calibration (fused head, 15 equal-width bins): ECE {100 * cal['ece']:.2f}% at the checkpoint's "
+                      f"temperature {t:.3f} ({100 * cal['ece_uncalibrated']:.2f}% at T = 1); mean top-1 confidence "
+                      f"{cal['mean_confidence']:.3f} ({cal['mean_confidence_uncalibrated']:.3f} at T = 1). "
+                      f"Reliability diagram: reliability.png.")
+            _write(out / "eval.md", f"# Recognition on {args.data}\n\nModel {meta['weights_sha256'][:12]}, "
+                   f"{result['n']} windows. Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n\n"
+                   f"{cal_md}\n")
+            print(md)
+            print(cal_md)
+            return 0
+        from sg.recognition.train import TrainConfig, _parse_classes
+        modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+        bad = sorted(set(modes) - set(TRAINING_MODES))
+        if bad:
+            print(f"error: --modes {bad} unknown; choose from {list(TRAINING_MODES)}", file=sys.stderr)
+            return 2
+        config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.train_seed,
+                             classes=_parse_classes(args.classes, data),
+                             model=ModelConfig.paper() if args.config == "paper" else ModelConfig.small())
+        subjects = [s.strip() for s in args.subjects.split(",") if s.strip()] or None
+        report = loso(data, config, out, modes=modes, subjects=subjects, realizations=args.realizations,
+                      seed=args.seed, workers=args.workers or None, threads=args.threads or None,
+                      use_ray=args.ray)
+        print(markdown_table(report["table"]))
+        return 0
+    except (WindowDatasetError, CheckpointError, ValueError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The one per-frame loop and the backend registries that build it from configuration."""
