@@ -32,6 +32,7 @@ from sg.core.assets import DEFAULT_CHECKPOINT
 from sg.core.io import atomic_write_json, atomic_write_text, new_run_folder
 from sg.core.machine import describe_machine
 from sg.core.types import Command
+import sg.hardware.backends  # noqa: F401  (adds the robot's cameras, ONNX models and G1 links to the registries)
 from sg.runtime.backends import DETECTORS, POLICIES, POSE_ESTIMATORS, RECOGNIZERS, BackendConfig, BuildContext, build_parts, create
 from sg.runtime.loop import GreeterLoop, LoopStep
 

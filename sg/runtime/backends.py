@@ -6,9 +6,9 @@ Every factory takes the run's ``BackendConfig`` (which backend implements each i
 settings the hardware ones read) and a ``BuildContext`` (the run's clock and, in the harness, the
 simulated world), and returns an object of its interface (``sg.core.interfaces``). The robot
 (``sg.hardware.deploy``) and the harness (``scenarios.trial``) build their loops through
-``build_parts`` alike; ``sim.backends`` adds the simulated implementations to these dicts. Adding a
-backend is one factory and one line in its registry; ``tests/contracts/`` then checks it against
-its interface's contract.
+``build_parts`` alike; ``sg.hardware.backends`` and ``sim.backends`` add their implementations to
+these dicts. Adding a backend is one factory and one line in its registry; ``tests/contracts/``
+then checks it against its interface's contract.
 """
 
 from __future__ import annotations
@@ -73,41 +73,13 @@ class BuildContext:
 Factory = Callable[[BackendConfig, BuildContext], Any]
 
 
-# --- hardware and shared factories (imports are lazy: optional packages load only when used) ---------
-
-
-def _opencv_camera(config: BackendConfig, ctx: BuildContext) -> Camera:
-    from sg.hardware.cameras import OpenCVCamera, OpenCVCameraConfig
-
-    src = config.camera_source
-    if src.isdigit():
-        return OpenCVCamera(OpenCVCameraConfig(source=int(src), width=config.width, height=config.height, fps=config.fps))
-    return OpenCVCamera(OpenCVCameraConfig(source=src))
-
-
-def _realsense_camera(config: BackendConfig, ctx: BuildContext) -> Camera:
-    from sg.hardware.cameras import RealSenseCamera, RealSenseCameraConfig
-
-    return RealSenseCamera(RealSenseCameraConfig(width=config.width, height=config.height, fps=config.fps))
-
-
-def _yolo_detector(config: BackendConfig, ctx: BuildContext) -> Detector:
-    from sg.hardware.onnx_detector import OnnxDetector, OnnxDetectorConfig
-
-    return OnnxDetector(OnnxDetectorConfig(model_path=config.det_model, providers=config.providers, threads=config.threads))
+# --- the factories every platform shares ------------------------------------------------------------
 
 
 def _botsort_tracker(config: BackendConfig, ctx: BuildContext) -> Tracker:
     from sg.perception.tracking import BotSortTracker
 
     return BotSortTracker()
-
-
-def _rtmw_pose(config: BackendConfig, ctx: BuildContext) -> PoseEstimator:
-    from sg.hardware.onnx_pose import OnnxPoseConfig, OnnxPoseEstimator
-
-    return OnnxPoseEstimator(OnnxPoseConfig(model_path=config.pose_model, providers=config.providers,
-                                            threads=config.threads, camera=config.camera_model))
 
 
 def _recognizer(backend: str) -> Factory:
@@ -132,26 +104,17 @@ def _conservative_policy(config: BackendConfig, ctx: BuildContext) -> Policy:
     return ConservativePolicy(params)
 
 
-def _g1_robot(dry_run: bool) -> Factory:
-    def factory(config: BackendConfig, ctx: BuildContext) -> Robot:
-        from sg.hardware.g1 import G1Robot, G1RobotConfig
-
-        robot_config = G1RobotConfig(camera=config.camera_model)
-        if dry_run:
-            return G1Robot.dry_run(robot_config, ctx.clock)
-        return G1Robot.over_dds(config.domain, config.interface, robot_config, ctx.clock)
-    return factory
-
-
 # --- the registries ----------------------------------------------------------------------------------
 
-CAMERAS: dict[str, Factory] = {"opencv": _opencv_camera, "realsense": _realsense_camera}
-DETECTORS: dict[str, Factory] = {"yolo11n-onnx": _yolo_detector}
+# ``sg.hardware.backends`` adds the real robot's cameras, ONNX models and G1 links; ``sim.backends``
+# the simulated world's.
+CAMERAS: dict[str, Factory] = {}
+DETECTORS: dict[str, Factory] = {}
 TRACKERS: dict[str, Factory] = {"botsort": _botsort_tracker}
-POSE_ESTIMATORS: dict[str, Factory] = {"rtmw-onnx": _rtmw_pose}
+POSE_ESTIMATORS: dict[str, Factory] = {}
 RECOGNIZERS: dict[str, Factory] = {name: _recognizer(name) for name in ("torch", "onnx", "auto")}
 POLICIES: dict[str, Factory] = {"conservative": _conservative_policy}
-ROBOTS: dict[str, Factory] = {"g1-dds": _g1_robot(dry_run=False), "g1-dry-run": _g1_robot(dry_run=True)}
+ROBOTS: dict[str, Factory] = {}
 
 REGISTRIES: dict[str, dict[str, Factory]] = {
     "camera": CAMERAS, "detector": DETECTORS, "tracker": TRACKERS, "pose": POSE_ESTIMATORS,

@@ -1,7 +1,7 @@
 """Every registered backend of every interface against its contract (``sg.runtime.contracts``).
 
-The backends come from the registries themselves (after ``sim.backends`` has added the simulated
-ones), so a new backend is checked as soon as it is registered. Simulated backends run in a
+The backends come from the registries themselves (after ``sg.hardware.backends`` and ``sim.backends``
+have added theirs), so a new backend is checked as soon as it is registered. Simulated backends run in a
 small world with one person; hardware backends run on constructed data: a written video, tiny
 ONNX models with the real signatures, a dry-run link. Backends that need a device (a RealSense,
 the robot's DDS network) must instead refuse clearly when it is absent.
@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
+import sg.hardware.backends  # noqa: F401  (adds the robot's backends to the registries)
 import sim.backends  # noqa: F401  (adds the simulated backends to the registries)
 from sg.core.types import Frame, Segment, Track, Window
 from sg.runtime import contracts
