@@ -39,24 +39,23 @@ from typing import Sequence
 
 import numpy as np
 
-from scenarios.greeter import ProtocolError, trial_seed
-from sg.core.machine import describe_machine
 from scenarios.report import RunFolder
-from scenarios.trial import make_closed_loop
-from sg.runtime.backends import CheckpointMissing, load_recognizer
+from scenarios.trial import ProtocolError, make_closed_loop, trial_seed
 from sg.adaptation.adapt import AdaptConfig, AdaptationError, adapt, clip_metrics, format_gate, window_probabilities
-from sg.core.assets import BASE7_CHECKPOINT, DEFAULT_CHECKPOINT
-from sg.recognition.checkpoint import load_model
 from sg.adaptation.labeling.base import MIN_CLIP_S, label_store
 from sg.adaptation.labeling.oracle import GroundTruth, OracleConfig, OracleLabeler
 from sg.adaptation.labeling.review import AutoReviewer
 from sg.adaptation.segments.dataset import verified_windows
 from sg.adaptation.segments.miner import SegmentMiner
 from sg.adaptation.segments.store import SegmentStore, SegmentStoreError
+from sg.core.assets import BASE7_CHECKPOINT, DEFAULT_CHECKPOINT
 from sg.core.io import atomic_write_bytes
-from sg.recognition.train import FINAL_NAME, TrainConfigError, select_classes
+from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES
+from sg.recognition.checkpoint import load_model
+from sg.recognition.train import FINAL_NAME, TrainConfigError, select_classes
 from sg.recognition.windows import WindowDataset, WindowDatasetError
+from sg.runtime.backends import CheckpointMissing, load_recognizer
 
 # Paper Table 4 (real robot, 5 held-out subjects) and §4.3 counts: reference only, never copied into a result.
 PAPER_TABLE4 = {

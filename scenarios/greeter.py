@@ -20,21 +20,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 
 from scenarios.metrics import TrialRecord, score_trial
 from scenarios.report import RunFolder, format_table5
+from scenarios.trial import (ClosedLoop, ProtocolError, TrialConfig, TrialSpec, gesture_onset, lead_in, make_closed_loop,
+                             stroke_span, trial_seed)
 from sg.core.assets import DEFAULT_CHECKPOINT
 from sg.core.io import atomic_write_text
 from sg.core.machine import describe_machine
-from scenarios.trial import ClosedLoop, TrialConfig, TrialSpec, gesture_onset, lead_in, make_closed_loop, stroke_span
-from sg.runtime.backends import CheckpointMissing, load_recognizer
 from sg.core.types import ALL_CLASSES
+from sg.runtime.backends import CheckpointMissing, load_recognizer
 
-
-
-class ProtocolError(ValueError):
-    """A bad protocol option or input file, with a message naming it."""
 
 
 @dataclass(frozen=True)
@@ -72,11 +68,6 @@ class GreeterConfig:
         unknown = [g for g in self.gestures if g not in ALL_CLASSES]
         if unknown or not self.gestures:
             raise ProtocolError(f"--gestures: unknown {unknown or 'empty list'}; known: {', '.join(ALL_CLASSES)}")
-
-
-def trial_seed(seed: int, index: int) -> int:
-    """The seed of trial ``index``: independent of worker count and of the other trials."""
-    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
 def live_pool_specs(config: GreeterConfig) -> list[TrialSpec]:

@@ -21,14 +21,13 @@ from typing import Sequence
 
 import numpy as np
 
-from scenarios.greeter import ProtocolError, trial_seed
-from sg.core.machine import describe_machine
 from scenarios.report import RunFolder
-from sg.core.io import atomic_write_json, atomic_write_text
-from scenarios.trial import ClosedLoop, make_closed_loop
-from sg.runtime.backends import CheckpointMissing, load_recognizer
+from scenarios.trial import ClosedLoop, ProtocolError, make_closed_loop, trial_seed
 from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.io import atomic_write_json, atomic_write_text
+from sg.core.machine import describe_machine
 from sg.core.types import Command
+from sg.runtime.backends import CheckpointMissing, load_recognizer
 
 # Paper Table 3 (NVIDIA Jetson Thor, TensorRT FP16 for detection and pose), milliseconds.
 PAPER_TABLE3_MS = {"render": None, "detection": 5.0, "tracking": 1.0, "pose": 8.0, "recognition": 11.0, "controller": None}

@@ -15,11 +15,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
-from scenarios.greeter import GreeterConfig, ProtocolError, run_protocol
-from sg.core.io import atomic_write_json
-from sg.runtime.backends import CheckpointMissing
+from scenarios.greeter import GreeterConfig, run_protocol
+from scenarios.trial import ProtocolError
 from sg.core.assets import ASSETS, DEFAULT_CHECKPOINT
+from sg.core.io import atomic_write_json
 from sg.core.types import ALL_CLASSES
+from sg.runtime.backends import CheckpointMissing
 
 BASELINE_PATH = ASSETS / "baselines" / "greeter_ci.json"
 BASELINE_FORMAT = "sg-greeter-baseline/1"

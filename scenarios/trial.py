@@ -22,10 +22,19 @@ from scenarios.metrics import TrialRecord, WindowScore, score_trial
 from sg.control.safety import SOCIAL_DISTANCE_M
 from sg.core.interfaces import Camera
 from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, Frame
-from sg.runtime.backends import BuildContext, build_parts
+from sg.runtime.backends import BackendConfig, BuildContext, build_parts
 from sg.runtime.loop import GreeterLoop, LoopStep
 from sim.motion.recording import Recording
 from sim.world import PersonSpec
+
+
+class ProtocolError(ValueError):
+    """A bad protocol option or input file, with a message naming it."""
+
+
+def trial_seed(seed: int, index: int) -> int:
+    """The seed of trial ``index``: independent of worker count and of the other trials."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
 @dataclass(frozen=True)
@@ -292,19 +301,24 @@ def make_closed_loop(
     pose_wrapper=None,
     camera_wrapper=None,
     robot_wrapper=None,
+    backends: BackendConfig | None = None,
 ) -> ClosedLoop:
-    """Build the G1 world, the perception stack, the conservative policy and the loop for ``recognizer``.
+    """Build the G1 world, the perception stack, the policy and the loop for ``recognizer``.
 
-    The wrappers (each ``component -> component``) let callers inject faults at one edge of the
-    loop without touching the others.
+    ``backends`` names the implementation of each edge (default ``sim.backends.SIM_BACKENDS``: the
+    world's camera, detector, pose sensor and G1, BoT-SORT, the conservative policy); any registered
+    backend can stand in, e.g. ``detector="yolo11n-onnx"`` on the rendered frames. The wrappers (each
+    ``component -> component``) let callers inject faults at one edge without touching the others.
     """
+    import sg.hardware.backends  # noqa: F401  (so the robot's backends can be named too)
     from sg.perception.stack import PerceptionConfig, PerceptionStack
     from sim.backends import SIM_BACKENDS
     from sim.world import World, WorldConfig
 
     world = World(WorldConfig(sensing=sensing), seed=world_seed)
     clock = lambda: float(world.t)  # noqa: E731
-    parts = build_parts(replace(SIM_BACKENDS, policy_params=policy_params), BuildContext(clock=clock, world=world))
+    chosen = replace(backends or SIM_BACKENDS, policy_params=policy_params)
+    parts = build_parts(chosen, BuildContext(clock=clock, world=world))
     ident = lambda c: c  # noqa: E731
     detector = (detector_wrapper or ident)(parts.detector)
     tracker = (tracker_wrapper or ident)(parts.tracker)

@@ -35,6 +35,7 @@ from typing import Sequence
 
 import numpy as np
 
+from sg.core.types import Command, RobotState
 from sg.hardware.g1 import G1Robot, G1RobotConfig
 from sg.hardware.g1_link import (
     API_EXECUTE_ACTION,
@@ -52,9 +53,8 @@ from sg.hardware.g1_link import (
     UnitreeSdkLink,
     init_dds,
 )
-from sg.core.types import Command, RobotState
-from sim.g1 import PELVIS
 from sg.hardware.g1_motions import JOINT_NAMES
+from sim.g1 import PELVIS
 from sim.robot import RPC_NOT_IMPLEMENTED, SimLink
 
 LOWCMD_TOPIC = "rt/lowcmd"

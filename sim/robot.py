@@ -18,11 +18,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sg.hardware.g1_motions import ARM_MOTIONS, STAND_CTRL
-from sg.hardware.g1 import G1RobotConfig
-from sg.perception.camera_model import PinholeCamera
-from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
 from sg.core.types import Behavior
+from sg.hardware.g1 import G1RobotConfig
+from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
+from sg.hardware.g1_motions import ARM_MOTIONS, STAND_CTRL
+from sg.perception.camera_model import PinholeCamera
 from sim.g1 import gait_targets
 
 RPC_NOT_IMPLEMENTED = 3203   # the SDK's answer to a task or action the robot does not have

@@ -35,10 +35,10 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from sg.hardware.g1 import G1Robot, G1RobotConfig  # noqa: E402
+from sg.hardware.g1_motions import JOINT_NAMES, STAND_CTRL  # noqa: E402
 from sim.avatar import AvatarShape  # noqa: E402
 from sim.camera import HeadCamera  # noqa: E402
 from sim.g1 import CAMERAS, PELVIS, STAND_PELVIS_Z  # noqa: E402
-from sg.hardware.g1_motions import JOINT_NAMES, STAND_CTRL  # noqa: E402
 from sim.robot import SimLink, SimLinkConfig, robot_config  # noqa: E402
 from sim.scene import SUPPORT_BODY, VARIANTS, PropSpec, build_scene  # noqa: E402
 from sim.sensors import (SENSING_MODES, DetectorConfig, PersonObservation, PoseNoiseConfig,  # noqa: E402

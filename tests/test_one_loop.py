@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import pytest
 
-from sg.runtime.loop import GreeterLoop
 from sg.core.types import Detections, PersonPose
+from sg.runtime.loop import GreeterLoop
 
 ROOT = Path(__file__).resolve().parents[1]
 N_FRAMES = 24

@@ -27,10 +27,10 @@ import numpy as np
 from scenarios.env.session import TrialInfo
 from scenarios.env.traces import TraceSet
 from sg.control import PersonState
+from sg.core.types import Frame, Prediction, Track
 from sg.hardware.g1 import G1Robot
 from sg.perception.camera_model import PinholeCamera
 from sg.perception.stack import PerceptionOutput
-from sg.core.types import Frame, Prediction, Track
 from sim.robot import SimLink, robot_config
 
 PAPER_FACE_HYSTERESIS = (0.6, 0.4)

@@ -27,10 +27,10 @@ from scenarios.env.reward import RewardConfig, outcome_reward
 from scenarios.metrics import TrialRecord, expected_behavior, score_trial
 from scenarios.trial import TrialConfig, TrialScorer, trial_end
 from sg.control import GreeterObservation, PersonState
-from sg.runtime.loop import GreeterLoop, LoopStep
-from sg.core.interfaces import Camera, LoopObserver, Perception, Robot
 from sg.control.safety import SOCIAL_DISTANCE_M
+from sg.core.interfaces import Camera, LoopObserver, Perception, Robot
 from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
+from sg.runtime.loop import GreeterLoop, LoopStep
 
 
 @dataclass(frozen=True)

@@ -22,10 +22,10 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from sg.core.types import ORIGINAL_CLASSES
 from sg.recognition.checkpoint import CheckpointError, load_model, save_checkpoint
 from sg.recognition.model import DualStreamGCN
 from sg.recognition.recognizer import Recognizer
-from sg.core.types import ORIGINAL_CLASSES
 from sg.recognition.windows import WindowDataset, WindowDatasetError
 
 

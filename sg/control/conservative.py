@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from sg.control.observation import GreeterObservation, PersonState
-from sg.core.io import atomic_write_text
 from sg.control.safety import SOCIAL_DISTANCE_M
+from sg.core.io import atomic_write_text
 from sg.core.types import APPROACHING_BEHAVIORS, BEHAVIOR_MAP, Behavior, Command
 
 PARAMS_FORMAT = "sg-conservative-params/1"

@@ -28,11 +28,11 @@ from typing import Sequence
 
 import numpy as np
 
+import sg.hardware.backends  # noqa: F401  (adds the robot's cameras, ONNX models and G1 links to the registries)
 from sg.core.assets import DEFAULT_CHECKPOINT
 from sg.core.io import atomic_write_json, atomic_write_text, new_run_folder
 from sg.core.machine import describe_machine
 from sg.core.types import Command
-import sg.hardware.backends  # noqa: F401  (adds the robot's cameras, ONNX models and G1 links to the registries)
 from sg.runtime.backends import DETECTORS, POLICIES, POSE_ESTIMATORS, RECOGNIZERS, BackendConfig, BuildContext, build_parts, create
 from sg.runtime.loop import GreeterLoop, LoopStep
 
@@ -49,51 +49,31 @@ class DeployError(ValueError):
 
 @dataclass(frozen=True)
 class DeployConfig:
-    """Everything that defines a deployment run (the CLI flags, resolved)."""
+    """One deployment run: the backends and their settings, how long to run, and where to write."""
 
-    camera: str = "realsense"            # "realsense", a USB index, an RTSP/HTTP URL or a video file
-    width: int = 640
-    height: int = 480
-    fps: int = 30
-    det_model: str = "models/yolo11n.onnx"
-    pose_model: str = "models/rtmw-l-256x192.onnx"
-    checkpoint: str = DEFAULT_CHECKPOINT
-    detector: str = "yolo11n-onnx"        # names in sg.runtime.backends' registries
-    pose: str = "rtmw-onnx"
-    backend: str = "torch"                # recognizer inference: torch, onnx or auto
-    policy: str = "conservative"
-    policy_params: str | None = None      # JSON file of the policy's parameters
-    dry_run: bool = False
-    domain: int = 0                       # DDS domain: 0 the robot, 1 the simulator bridge
-    interface: str | None = None          # NIC wired to the robot, e.g. enp3s0; "lo" for the simulator
+    backends: BackendConfig = BackendConfig()
     duration_s: float = 0.0               # 0: until Ctrl-C (or the end of a video file)
     max_frames: int = 0                   # 0: no limit
     mine: bool = False
     out: str = "runs"
-    threads: int = 0                      # torch / onnxruntime intra-op threads, 0 = library default
-    providers: tuple[str, ...] = ("CUDAExecutionProvider", "CPUExecutionProvider")
 
     def __post_init__(self) -> None:
         for name in ("width", "height", "fps"):
-            if getattr(self, name) <= 0:
-                raise DeployError(f"--{name} must be positive, got {getattr(self, name)}")
-        if self.duration_s < 0 or self.max_frames < 0 or self.threads < 0:
+            if getattr(self.backends, name) <= 0:
+                raise DeployError(f"--{name} must be positive, got {getattr(self.backends, name)}")
+        if self.duration_s < 0 or self.max_frames < 0 or self.backends.threads < 0:
             raise DeployError("--duration, --max-frames and --threads must be >= 0")
+
+    @property
+    def dry_run(self) -> bool:
+        """True when every robot command is logged and none is sent."""
+        return self.backends.robot == "g1-dry-run"
 
     @property
     def replay(self) -> bool:
         """True when the camera is a video file: the run follows the file's clock, not the wall clock."""
-        return self.camera != "realsense" and not self.camera.isdigit() and "://" not in self.camera
-
-    def backends(self) -> BackendConfig:
-        """The backends and their settings this deployment names."""
-        return BackendConfig(
-            camera="realsense" if self.camera == "realsense" else "opencv", camera_source=self.camera,
-            detector=self.detector, pose=self.pose, recognizer=self.backend, policy=self.policy,
-            robot="g1-dry-run" if self.dry_run else "g1-dds", width=self.width, height=self.height, fps=self.fps,
-            det_model=self.det_model, pose_model=self.pose_model, checkpoint=self.checkpoint,
-            providers=self.providers, threads=self.threads, policy_params=self.policy_params,
-            domain=self.domain, interface=self.interface)
+        src = self.backends.camera_source
+        return self.backends.camera == "opencv" and not src.isdigit() and "://" not in src
 
 
 # --- the pieces -----------------------------------------------------------------------------
@@ -194,11 +174,11 @@ def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
     """Open everything, run ``sg.runtime.loop.GreeterLoop`` until stopped, write the run folder."""
     from sg.perception.stack import PerceptionConfig, PerceptionStack
 
-    if config.threads:
+    backends = config.backends
+    if backends.threads:
         import torch
 
-        torch.set_num_threads(config.threads)
-    backends = config.backends()
+        torch.set_num_threads(backends.threads)
     # fail fast: the recognizer, then the models and the policy, before the camera and the robot are opened
     recognizer = create("recognizer", backends.recognizer, backends)
     # A replayed video runs on its own clock, so the run is the same whatever the machine's speed.
@@ -210,7 +190,7 @@ def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
                             PerceptionConfig(camera=backends.camera_model))
     path = new_run_folder(config.out, "deploy")
     result = DeployResult(path)
-    resolved = {**asdict(config), "providers": list(config.providers), "model_version": str(recognizer.version),
+    resolved = {**asdict(config), "dry_run": config.dry_run, "model_version": str(recognizer.version),
                 "classes": list(recognizer.classes), "policy_params_resolved": _params_dict(policy),
                 "machine": describe_machine(), "command": " ".join(sys.argv),
                 "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
@@ -343,13 +323,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> DeployConfig:
     """DeployConfig from parsed CLI arguments."""
-    providers = ("CPUExecutionProvider",) if args.cpu else DeployConfig.providers
-    return DeployConfig(camera=args.camera, width=args.width, height=args.height, fps=args.fps, det_model=args.det_model,
-                        pose_model=args.pose_model, checkpoint=args.checkpoint, detector=args.detector,
-                        pose=args.pose, backend=args.backend, policy=args.policy,
-                        policy_params=args.policy_params, dry_run=args.dry_run, domain=args.domain,
-                        interface=args.interface, duration_s=args.duration, max_frames=args.max_frames, mine=args.mine,
-                        out=args.out, threads=args.threads, providers=providers)
+    providers = ("CPUExecutionProvider",) if args.cpu else BackendConfig.providers
+    backends = BackendConfig(
+        camera="realsense" if args.camera == "realsense" else "opencv", camera_source=args.camera,
+        detector=args.detector, pose=args.pose, recognizer=args.backend, policy=args.policy,
+        robot="g1-dry-run" if args.dry_run else "g1-dds", width=args.width, height=args.height, fps=args.fps,
+        det_model=args.det_model, pose_model=args.pose_model, checkpoint=args.checkpoint, providers=providers,
+        threads=args.threads, policy_params=args.policy_params, domain=args.domain, interface=args.interface)
+    return DeployConfig(backends, duration_s=args.duration, max_frames=args.max_frames, mine=args.mine, out=args.out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -41,6 +41,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from sg.control.safety import SOCIAL_DISTANCE_M, approach_stop_distance
+from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 from sg.hardware.g1_link import (
     ARM_ACTION_RELEASE,
     RPC_TIMEOUT_CODE,
@@ -54,8 +56,6 @@ from sg.hardware.g1_link import (
 )
 from sg.hardware.g1_motions import ARM_MOTIONS, ArmMotion
 from sg.perception.camera_model import D435_COLOR, PinholeCamera
-from sg.control.safety import SOCIAL_DISTANCE_M, approach_stop_distance
-from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Command, RobotState
 
 log = logging.getLogger(__name__)
 

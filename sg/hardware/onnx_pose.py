@@ -24,12 +24,12 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sg.hardware.cameras import distance_from_depth
-from sg.perception.camera_model import D435_COLOR, PinholeCamera
-from sg.hardware.face import face_pose_from_keypoints
-from sg.hardware.onnx_detector import ModelFileError, open_session
 from sg.core.skeleton import NUM_WHOLEBODY
 from sg.core.types import Frame, PersonPose, Track
+from sg.hardware.cameras import distance_from_depth
+from sg.hardware.face import face_pose_from_keypoints
+from sg.hardware.onnx_detector import ModelFileError, open_session
+from sg.perception.camera_model import D435_COLOR, PinholeCamera
 
 RTMW_MODEL_HINT = (
     "download an RTMW whole-body SDK zip on a machine with internet, e.g. "

@@ -16,12 +16,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from sg.control.observation import PersonState
+from sg.core.interfaces import Detector, PoseEstimator, Recognizer, Tracker
+from sg.core.types import Frame, PersonPose, Prediction, Track, Window
 from sg.perception.camera_model import D435_COLOR, PinholeCamera
 from sg.perception.face_presence import FacePresence, FacePresenceConfig
-from sg.core.interfaces import Detector, PoseEstimator, Recognizer, Tracker
 from sg.perception.target import TargetConfig, TargetSelector
 from sg.perception.track_windows import TrackWindows, WindowConfig
-from sg.core.types import Frame, PersonPose, Prediction, Track, Window
 
 TIMING_KEYS = ("detection", "tracking", "pose", "recognition", "selection", "total")
 

@@ -25,8 +25,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sg.recognition.features import FACE_CHANNELS, NUM_CHANNELS
 from sg.core.skeleton import HRI_LAYOUT, NTU_LAYOUT, BodyHandLayout, PartLayout, get_layout
+from sg.recognition.features import FACE_CHANNELS, NUM_CHANNELS
 
 
 class ModelConfigError(ValueError):

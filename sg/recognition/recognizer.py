@@ -22,11 +22,11 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from sg.core.skeleton import BodyHandLayout, get_layout
+from sg.core.types import Prediction, Window
 from sg.recognition.checkpoint import TEMPERATURE_RANGE, CheckpointError, load_model, temperature_of
 from sg.recognition.features import FeatureConfig, encode
 from sg.recognition.model import DualStreamGCN
-from sg.core.skeleton import BodyHandLayout, get_layout
-from sg.core.types import Prediction, Window
 from sg.recognition.uncertainty import UncertaintyWeights, uncertainty
 
 

@@ -34,13 +34,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sg.core.io import atomic_write_text
+from sg.core.skeleton import get_layout
 from sg.recognition.checkpoint import CheckpointError, load_checkpoint, load_model, read_metadata, save_checkpoint
 from sg.recognition.features import FeatureConfig, as_tensor, derive_channels, normalize
-from sg.core.io import atomic_write_text
 from sg.recognition.losses import TRAINING_MODES, LossConfig, total_loss
 from sg.recognition.model import DualStreamGCN, ModelConfig
 from sg.recognition.occlusion import OcclusionConfig, corrupt, weak_augment
-from sg.core.skeleton import get_layout
 from sg.recognition.windows import WindowDataset, WindowDatasetError
 
 FINAL_NAME = "model.safetensors"

@@ -218,11 +218,13 @@ def check_robot(robot: Robot, who: str, advance: Callable[[float], None] = lambd
     robot.close()  # twice is safe
 
 
-def check_labeler(labeler: Labeler, segment: Segment, who: str, classes: Sequence[str] = ALL_CLASSES) -> None:
-    """Clips lie inside the segment and name a class of the vocabulary."""
+def check_labeler(labeler: Labeler, segment: Segment, who: str, classes: Sequence[str] = ALL_CLASSES,
+                  span: tuple[float, float] | None = None) -> None:
+    """Clips lie inside the segment's video ``span`` (session seconds; default its own times) and name a class."""
     _require(isinstance(labeler, Labeler), who, "does not implement Labeler (label)")
     clips = labeler.label(segment)
-    span = (float(segment.meta.get("clip_t0", segment.t_start)), float(segment.meta.get("clip_t1", segment.t_end)))
+    if span is None:
+        span = (float(segment.meta.get("clip_t0", segment.t_start)), float(segment.meta.get("clip_t1", segment.t_end)))
     for c in clips:
         _require(c.segment_id == segment.segment_id, who, "a clip must name its segment")
         _require(span[0] - 1e-6 <= c.t_start < c.t_end <= span[1] + 1e-6, who,

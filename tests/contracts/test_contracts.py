@@ -158,6 +158,32 @@ def test_labeler_contract_oracle():
     contracts.check_labeler(labeler, segment, "labeler 'oracle'")
 
 
+def test_labeler_contract_cloud(tmp_path, monkeypatch):
+    """The cloud labeler on a stored segment, with the Gemini client replaced by a recorded answer."""
+    import json
+    import sys
+    from types import SimpleNamespace
+
+    from sg.adaptation.labeling.cloud import CloudVideoLabeler
+    from sg.adaptation.segments.store import SegmentStore
+
+    store = SegmentStore(tmp_path / "store")
+    n = 11
+    z = np.zeros
+    segment = Segment("s1_a", 1, 100.0, 112.0, z((n, 11, 3), np.float32), z((n, 42, 3), np.float32), z((n, 3), np.float32),
+                      np.linspace(100.0, 112.0, n), "v", ("idle",), 0.5, (0.5, 0.1, 0.1), meta={"session": "s1"})
+    store.add(segment, [np.zeros((16, 16, 3), np.uint8)] * 13, [99.5 + i for i in range(13)], 1.0)
+    answer = json.dumps({"clips": [{"start_s": 0.0, "end_s": 3.4, "label": "idle"},
+                                   {"start_s": 3.4, "end_s": 20.0, "label": "thumbs up"}]})
+    types = SimpleNamespace(GenerateContentConfig=lambda **kw: kw,
+                            Part=SimpleNamespace(from_bytes=lambda data, mime_type: ("video", len(data))))
+    monkeypatch.setitem(sys.modules, "google.genai", SimpleNamespace(types=types))
+    monkeypatch.setitem(sys.modules, "google.genai.types", types)
+    labeler = CloudVideoLabeler(store)
+    labeler._client = SimpleNamespace(models=SimpleNamespace(generate_content=lambda **kw: SimpleNamespace(text=answer)))
+    contracts.check_labeler(labeler, store.load("s1_a"), "labeler 'cloud'", span=(99.5, 112.5))   # the stored clip's 13 frames
+
+
 def test_device_backends_refuse_clearly_without_their_device(config):
     for kind, name in sorted(NEEDS_DEVICE):
         with pytest.raises((ImportError, ConnectionError, OSError, RuntimeError, ValueError)) as err:

@@ -13,10 +13,10 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from sg.hardware.g1 import G1Robot, G1RobotConfig
-from sg.hardware.g1_link import DryRunLink
 from sg.core.skeleton import HRI_LAYOUT
 from sg.core.types import ALL_CLASSES, Command, Detections, Frame, PersonPose, Prediction
+from sg.hardware.g1 import G1Robot, G1RobotConfig
+from sg.hardware.g1_link import DryRunLink
 
 
 class ScriptedRecognizer:

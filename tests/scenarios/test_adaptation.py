@@ -67,7 +67,7 @@ def test_table4_layout_has_ours_and_the_paper_side_by_side():
 
 
 def test_test_participants_are_never_deployed(tmp_path):
-    from scenarios.greeter import ProtocolError
+    from scenarios.trial import ProtocolError
 
     (tmp_path / "r.npz").write_bytes(b"")
     cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=5, deploy_takes=1,
@@ -121,7 +121,7 @@ def test_protocol_runs_end_to_end_and_resumes_without_redoing_finished_work(tmp_
     import json
 
     import scenarios.adaptation as protocol
-    from scenarios.greeter import ProtocolError
+    from scenarios.trial import ProtocolError
     from sim.dataset import DatasetConfig, build, make_tasks
     from sg.core.types import ORIGINAL_CLASSES
 

@@ -12,14 +12,14 @@ from gymnasium.utils.env_checker import check_env
 
 from scenarios.env.greeter_env import action_from_params, params_from_action
 from scenarios.env.observation import BEHAVIORS
+from scenarios.env.replay import TraceReplay
 from scenarios.env.reward import RewardConfig
 from scenarios.env.session import AgentPolicy, Session
-from scenarios.trial import TrialConfig
-from scenarios.env.replay import TraceReplay
 from scenarios.env.traces import TraceBuilder, TraceError, TraceSet, synthetic_traces
-from sg.hardware.g1 import G1Robot, G1RobotConfig
+from scenarios.trial import TrialConfig
 from sg.control.safety import approach_stop_distance
 from sg.core.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command, Frame
+from sg.hardware.g1 import G1Robot, G1RobotConfig
 from sim.robot import SimLink
 
 GREETER = "scenarios.env:SocioGesture/Greeter-v0"

@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
-from scenarios.greeter import (GreeterConfig, ProtocolError, build_parser, failed_trial, main, recording_specs,
-                               trial_seed)
+from scenarios.greeter import GreeterConfig, build_parser, failed_trial, main, recording_specs
 from scenarios.metrics import summarize
-from scenarios.trial import TrialSpec
+from scenarios.trial import ProtocolError, TrialSpec, trial_seed
 from sim.motion.recording import Recording, save_recording
 
 

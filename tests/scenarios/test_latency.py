@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from scenarios.latency import MODULES, DecideOnly, format_table3, make_latency_loop, measure, summarize_latency
-from sg.runtime.loop import GreeterLoop
 from sg.core.types import Behavior, Command
+from sg.runtime.loop import GreeterLoop
 
 
 class _AlwaysApproach:

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from sg.control.conservative import ConservativeParams, ConservativePolicy
 from scenarios.trial import (TrialConfig, TrialSpec, gesture_end, gesture_onset, lead_in, placement, run_trial,
                              stroke_span)
-from sg.runtime.loop import GreeterLoop
+from sg.control.conservative import ConservativeParams, ConservativePolicy
 from sg.perception.stack import PerceptionStack
 from sg.perception.tracking import BotSortTracker
+from sg.runtime.loop import GreeterLoop
 from sim.motion.recording import Recording
 
 
@@ -133,3 +133,25 @@ def test_the_trial_reaches_the_loop_only_through_the_sensors(kinematic_world, sc
         run(world, scripted(script), label, rec=recording(label, stroke=stroke), config=TrialConfig(max_duration_s=10.0))
         behaviour.append([(round(c.t, 4), c.behavior.value) for c in world.robot.executed])
     assert behaviour[0] and behaviour[0] == behaviour[1] == behaviour[2]
+
+
+def test_the_harness_chooses_its_backends_by_configuration(yolo_path, checkpoint):
+    """Any registered backend can stand in for a simulated one: here YOLO11n on ONNX on the rendered frames."""
+    from dataclasses import replace
+
+    pytest.importorskip("onnxruntime")
+    from scenarios.trial import make_closed_loop
+    from sg.hardware.onnx_detector import OnnxDetector
+    from sg.runtime.backends import load_recognizer
+    from sim.backends import SIM_BACKENDS
+
+    backends = replace(SIM_BACKENDS, detector="yolo11n-onnx", det_model=str(yolo_path), providers=("CPUExecutionProvider",))
+    closed = make_closed_loop(load_recognizer(checkpoint), sensing="ground-truth", backends=backends)
+    try:
+        assert isinstance(closed.loop.perception.detector, OnnxDetector)
+        closed.loop.reset(0.0)
+        closed.world.step()
+        step = closed.loop.step()
+        assert step.frame is not None and step.output is not None
+    finally:
+        closed.close()

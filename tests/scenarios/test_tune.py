@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sg.control.conservative import ConservativeParams
+from scenarios.env.traces import synthetic_traces
 from scenarios.tune import (
     Candidate,
     Evaluator,
@@ -19,7 +19,7 @@ from scenarios.tune import (
     pareto_front,
     search,
 )
-from scenarios.env.traces import synthetic_traces
+from sg.control.conservative import ConservativeParams
 from sg.core.types import ALL_CLASSES
 
 

@@ -3,13 +3,13 @@
 import cv2
 import numpy as np
 
-from sg.control.conservative import ConservativePolicy
 from scenarios.trial import TrialConfig, TrialSpec, run_trial
 from scenarios.visualize import SKELETON_EDGES, RerunTrialLogger, VideoTrialWriter, draw_overlays, merge_rrd
-from sg.runtime.loop import GreeterLoop
+from sg.control.conservative import ConservativePolicy
+from sg.core.types import ALL_CLASSES
 from sg.perception.stack import PerceptionStack
 from sg.perception.tracking import BotSortTracker
-from sg.core.types import ALL_CLASSES
+from sg.runtime.loop import GreeterLoop
 from sim.motion.recording import Recording
 
 

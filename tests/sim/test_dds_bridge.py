@@ -19,8 +19,8 @@ if "unitree_sdk2py.b2" not in sys.modules:
     sys.modules["unitree_sdk2py.b2"] = types.ModuleType("unitree_sdk2py.b2")
 pytest.importorskip("unitree_sdk2py.core.channel", exc_type=ImportError)
 
-from sg.hardware.g1_link import TASK_WAVE  # noqa: E402
 from sg.core.types import ALL_CLASSES, Behavior, Command, Prediction  # noqa: E402
+from sg.hardware.g1_link import TASK_WAVE  # noqa: E402
 from sim.dds_bridge import DdsBridgeConfig, attach_dds_robot  # noqa: E402
 from sim.world import PersonSpec, World, WorldConfig  # noqa: E402
 

@@ -9,8 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from sim.g1 import G1_XML
 from sg.hardware.g1_motions import JOINT_NAMES, STAND_CTRL
+from sim.g1 import G1_XML
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "reference" / "g1"
 FACTS = SHARED / "g1_kinematics.json"

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from sg.hardware.g1_motions import ARM_MOTIONS, JOINT_NAMES, STAND_CTRL
-from sg.hardware.g1 import G1Robot
-from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
 from sg.control.safety import SOCIAL_DISTANCE_M, approach_stop_distance
 from sg.core.types import Behavior, Command, Frame, Track
+from sg.hardware.g1 import G1Robot
+from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, UPPER_BODY
+from sg.hardware.g1_motions import ARM_MOTIONS, JOINT_NAMES, STAND_CTRL
 from sim.robot import RPC_NOT_IMPLEMENTED, SHAKE_HOLD_S, SimLink, SimLinkConfig
 from sim.world import PersonSpec, World, WorldConfig
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from sg.adaptation.labeling.base import LabelingError, normalize_label
-from sg.core.types import ALL_CLASSES, LabeledClip, Segment
 from sg.adaptation.segments.store import SegmentStore
+from sg.core.types import ALL_CLASSES, LabeledClip, Segment
 
 # What each class looks like, for the prompt (PROTOCOLS.md vocabulary).
 CLASS_DESCRIPTIONS: dict[str, str] = {

@@ -8,10 +8,10 @@ import torch
 
 from sg.adaptation.adapt import (AdaptationError, ClipMetrics, clip_metrics, clip_predictions, expand_classifier, gate,
                       remap_labels, window_probabilities)
-from sg.recognition.features import encode
-from sg.recognition.model import DualStreamGCN, ModelConfig
 from sg.core.skeleton import HRI_LAYOUT
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES
+from sg.recognition.features import encode
+from sg.recognition.model import DualStreamGCN, ModelConfig
 from sg.recognition.windows import WindowDataset
 
 torch.set_num_threads(1)

@@ -8,10 +8,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from policies import PARAMS_DIR
-from sg.control.conservative import ConservativeParams, ConservativeParamsError, ConservativePolicy
 from sg.control import GreeterObservation, PersonState
-from sg.core.interfaces import Policy
+from sg.control.conservative import ConservativeParams, ConservativeParamsError, ConservativePolicy
 from sg.control.safety import SOCIAL_DISTANCE_M
+from sg.core.interfaces import Policy
 from sg.core.types import ALL_CLASSES, APPROACHING_BEHAVIORS, BEHAVIOR_MAP, Behavior, Command, Prediction, RobotState
 
 K = len(ALL_CLASSES)

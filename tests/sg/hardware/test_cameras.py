@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sg.core.interfaces import Camera
 from sg.hardware.cameras import (
     CameraConfigError,
     CameraNotFoundError,
@@ -18,7 +19,6 @@ from sg.hardware.cameras import (
     RealSenseCameraConfig,
     distance_from_depth,
 )
-from sg.core.interfaces import Camera
 
 COLORS_RGB = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (0, 255, 255)]
 

@@ -73,7 +73,7 @@ def test_deploy_replays_a_video_and_writes_the_run_folder(tmp_path, session_vide
     for name in ("config.json", "commands.csv", "frames.csv", "summary.json", "report.md"):
         assert (folder / name).is_file(), name
     config = json.loads((folder / "config.json").read_text())
-    assert config["policy"] == "conservative"
+    assert config["backends"]["policy"] == "conservative" and config["backends"]["robot"] == "g1-dry-run"
     assert config["policy_params_resolved"]["threshold"] == 0.7 and config["dry_run"] is True
     with open(folder / "frames.csv") as f:
         frames = list(csv.DictReader(f))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sg.hardware.face import face_pose_from_keypoints
 from sg.core.skeleton import FACE_LEFT_EYE_OUTER, FACE_MOUTH_LEFT, FACE_MOUTH_RIGHT, FACE_NOSE_TIP, FACE_RIGHT_EYE_OUTER
+from sg.hardware.face import face_pose_from_keypoints
 
 
 def _face(nose_dx: float, nose_dy: float, conf: float = 0.9) -> np.ndarray:

@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from sg.control.safety import approach_stop_distance
+from sg.core.interfaces import Robot
+from sg.core.types import Behavior, Command
 from sg.hardware.g1 import G1Robot, G1RobotConfig, upper_body_targets
 from sg.hardware.g1_link import ARM_ACTION_RELEASE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW, TASK_WAVE, DryRunLink
-from sg.core.interfaces import Robot
-from sg.control.safety import approach_stop_distance
-from sg.core.types import Behavior, Command
 
 DT = 1.0 / 30.0
 

@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("onnxruntime")
 
-from sg.hardware.onnx_detector import ModelFileError, OnnxDetector, OnnxDetectorConfig, letterbox  # noqa: E402
 from sg.core.types import Frame  # noqa: E402
+from sg.hardware.onnx_detector import ModelFileError, OnnxDetector, OnnxDetectorConfig, letterbox  # noqa: E402
 
 def test_letterbox_centres_the_image_and_scales_to_unit_range():
     rgb = np.zeros((480, 640, 3), np.uint8)

@@ -7,9 +7,9 @@ import pytest
 
 pytest.importorskip("onnxruntime")
 
+from sg.core.types import Frame, Track  # noqa: E402
 from sg.hardware.onnx_detector import ModelFileError  # noqa: E402
 from sg.hardware.onnx_pose import OnnxPoseConfig, OnnxPoseEstimator, box_to_center_scale, decode_simcc  # noqa: E402
-from sg.core.types import Frame, Track  # noqa: E402
 
 IN_W, IN_H = 192, 256  # the fake RTMW's input size (conftest)
 

@@ -11,13 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from sg.control.conservative import ConservativePolicy
 from sg.control import make_observation
-from sg.perception.stack import PerceptionStack
-from sg.perception.tracking import BotSortTracker
+from sg.control.conservative import ConservativePolicy
 from sg.control.safety import SOCIAL_DISTANCE_M
 from sg.core.skeleton import HRI_LAYOUT
 from sg.core.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Detections, Frame, PersonPose, Prediction, RobotState
+from sg.perception.stack import PerceptionStack
+from sg.perception.tracking import BotSortTracker
 
 W, H, FPS = 640, 480, 30.0
 PERSON_BOX = (270.0, 90.0, 370.0, 430.0)  # the real participant, in the middle of the image

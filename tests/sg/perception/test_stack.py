@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from sg.core.skeleton import HRI_LAYOUT
+from sg.core.types import ALL_CLASSES, Detections, Frame, PersonPose, Prediction
 from sg.perception.camera_model import PinholeCamera
 from sg.perception.stack import FrameError, PerceptionConfig, PerceptionStack, estimate_distance
 from sg.perception.tracking import BotSortTracker
-from sg.core.skeleton import HRI_LAYOUT
-from sg.core.types import ALL_CLASSES, Detections, Frame, PersonPose, Prediction
 
 W, H = 640, 480
 FPS = 30.0

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sg.perception.track_windows import TrackWindows, WindowConfig
 from sg.core.skeleton import HRI_LAYOUT, NTU_LAYOUT
 from sg.core.types import PersonPose
+from sg.perception.track_windows import TrackWindows, WindowConfig
 
 FPS = 30.0
 

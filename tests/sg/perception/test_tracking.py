@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from sg.core.interfaces import Tracker
-from sg.perception.tracking import BotSortTracker, TrackerConfig, clean_detections
 from sg.core.types import Detections, Frame
+from sg.perception.tracking import BotSortTracker, TrackerConfig, clean_detections
 
 W, H = 640, 480
 

@@ -3,9 +3,9 @@
 import numpy as np
 import torch
 
+from sg.core.skeleton import HRI_LAYOUT
 from sg.recognition.features import derive_channels, encode, face_features, joint_channels, normalize
 from sg.recognition.occlusion import apply_masks
-from sg.core.skeleton import HRI_LAYOUT
 
 
 def _windows(n=3, t=16, seed=0):

@@ -4,8 +4,8 @@ import pytest
 import torch
 from torch import nn
 
-from sg.recognition.model import DualStreamGCN, ModelConfig, ModelConfigError, adjacency, count_flops, count_parameters, summary
 from sg.core.skeleton import HRI_LAYOUT, NTU_LAYOUT
+from sg.recognition.model import DualStreamGCN, ModelConfig, ModelConfigError, adjacency, count_flops, count_parameters, summary
 
 
 

@@ -3,9 +3,9 @@
 import pytest
 import torch
 
+from sg.core.skeleton import HRI_LAYOUT
 from sg.recognition.features import normalize
 from sg.recognition.occlusion import MODES, OcclusionConfig, corrupt, flip_windows, weak_augment
-from sg.core.skeleton import HRI_LAYOUT
 
 
 def _normalised(n=8, t=16, seed=0):

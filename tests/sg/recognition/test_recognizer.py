@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
+from sg.core.types import ORIGINAL_CLASSES, Window
 from sg.recognition.checkpoint import save_checkpoint
 from sg.recognition.model import DualStreamGCN, ModelConfig
 from sg.recognition.recognizer import Recognizer, RecognizerInputError
-from sg.core.types import ORIGINAL_CLASSES, Window
 
 
 

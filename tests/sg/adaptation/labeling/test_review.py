@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from sg.core.types import LabeledClip, Segment
 from sg.adaptation.labeling.oracle import GroundTruth
 from sg.adaptation.labeling.review import AutoReviewer, TerminalReviewer, keyframe_strip
 from sg.adaptation.segments.store import SegmentStore
+from sg.core.types import LabeledClip, Segment
 
 
 def store_with_clips(tmp_path, labels: list[tuple[float, float, str]]) -> SegmentStore:

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from sg.core.types import ALL_CLASSES, LabeledClip, Segment
 from sg.adaptation.labeling.oracle import GroundTruth
 from sg.adaptation.segments.__main__ import main
 from sg.adaptation.segments.dataset import verified_windows
 from sg.adaptation.segments.store import SegmentStore, SegmentStoreError
+from sg.core.types import ALL_CLASSES, LabeledClip, Segment
 from sg.recognition.windows import WindowDataset
 
 FPS = 10.0

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sg.core.types import LabeledClip, Segment
 from sg.adaptation.segments import store as store_mod
 from sg.adaptation.segments.store import SegmentStore, SegmentStoreError
+from sg.core.types import LabeledClip, Segment
 
 FPS = 10.0
 
