@@ -536,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="deployment gestures are kept up U(0, this) s longer than lab takes: the robot does not react")
     p.add_argument("--test-takes", type=int, default=2, help="held-out test takes per participant and gesture")
     p.add_argument("--test-participants", type=int, default=0,
-                   help="0: test on later takes of the deployed participants (PROTOCOLS.md P4); K > 0: keep the last K "
+                   help="0: test on later takes of the deployed participants (docs/protocols.md, P4); K > 0: keep the last K "
                         "participants out of deployment and test on them (the paper's disjoint test subjects)")
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="keypoints from the rendered head camera, or exact projected keypoints")

@@ -2,7 +2,7 @@
 
 A trial is scored from what happened in it: the predictions made on the participant's track,
 the commands the robot executed and the ground-truth distances the world reported. The rules
-are PROTOCOLS.md P5:
+are docs/protocols.md, P5:
 
 - recognized class: the most frequent top-1 class over the windows inside the gesture's stroke,
   ties broken by the higher mean probability of the tied classes; regardless of confidence, and

@@ -39,7 +39,7 @@ def trial_seed(seed: int, index: int) -> int:
 
 @dataclass(frozen=True)
 class TrialConfig:
-    """Timing and placement of a trial (PROTOCOLS.md P5)."""
+    """Timing and placement of a trial (docs/protocols.md, P5)."""
 
     distance_range_m: tuple[float, float] = (2.0, 2.5)  # participant placement, robot base to person
     lead_in_range_s: tuple[float, float] = (0.5, 3.0)   # idle before the gesture, drawn per generated trial

@@ -5,7 +5,7 @@ Visibility of each keypoint comes from a ray cast from the camera (``mj_multiRay
 is occluded when the ray stops clearly before it (by the avatar's own body, a prop, another
 person or the robot's arm), and out of frame when it projects outside the image or behind the
 camera. The noise model stands in for RTMW-l (256x192 input, SimCC split ratio 2, COCO-WholeBody
-v1 whole AP 66.0; recognizer.md (d)). Its per-part figures are our modelling choices (see
+v1 whole AP 66.0; docs/hardware.md, "RTMW whole-body pose (ONNX)"). Its per-part figures are our modelling choices (see
 ``PoseNoiseConfig``), sized to the crop resolution that model sees, not fitted to data.
 """
 
@@ -119,7 +119,7 @@ def _face_angles(kp: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
     up = np.cross(fwd, left)
     v = cam_pos - head
     v /= max(np.linalg.norm(v), 1e-9)
-    # Yaw > 0 when the face turns toward the subject's left (recognizer.md (c)); pitch > 0 looking up.
+    # Yaw > 0 when the face turns toward the subject's left (docs/hardware.md, "COCO-WholeBody 133 layout"); pitch > 0 looking up.
     yaw = np.arctan2(-np.dot(v, left), np.dot(v, fwd)) / (np.pi / 2)
     pitch = np.arctan2(-np.dot(v, up), np.dot(v, fwd)) / (np.pi / 2)
     toward = 1.0 if np.dot(v, fwd) > 0 else 0.0

@@ -35,7 +35,7 @@ class AdaptationError(ValueError):
 
 @dataclass(frozen=True)
 class AdaptConfig:
-    """Fine-tuning and gate settings; defaults are the paper's (Table 7) and PROTOCOLS.md P4."""
+    """Fine-tuning and gate settings; defaults are the paper's (Table 7) and docs/protocols.md, P4."""
 
     lr: float = 0.005
     epochs: int = 50

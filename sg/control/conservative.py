@@ -1,6 +1,6 @@
 """The paper's conservative greeter policy: act on confident gestures only, and let stop always win.
 
-Rules (paper §3.2, Table 7; PROTOCOLS.md "Controller"):
+Rules (paper §3.2, Table 7; docs/protocols.md, "Controller rules"):
 - act only when the fused max probability reaches the class threshold (0.7 by default);
 - at most one action per cooldown (5 s), except HALT, which is never delayed;
 - an approach never ends closer than 1.0 m, and never starts while stop is in force;

@@ -1,6 +1,6 @@
 """Skeleton layouts: COCO-WholeBody 133 indices, the body-hand subsets, parent trees, flip pairs.
 
-Index facts follow mmpose's ``coco_wholebody.py`` (see shared/reference/recognizer.md (c)).
+Index facts follow mmpose's ``coco_wholebody.py`` (see docs/hardware.md, "COCO-WholeBody 133 layout").
 "Left" always means the subject's left.
 """
 

@@ -34,7 +34,7 @@ class Behavior(str, enum.Enum):
 # Behaviours that move the base toward a person.
 APPROACHING_BEHAVIORS = frozenset({Behavior.APPROACH, Behavior.HANDSHAKE, Behavior.SALUTE, Behavior.ACKNOWLEDGE})
 
-# PROTOCOLS.md behaviour map: class -> (behaviour, needs face presence).
+# The behaviour map (docs/protocols.md, "Gesture vocabulary and behaviour map"): class -> (behaviour, needs face presence).
 BEHAVIOR_MAP: dict[str, tuple[Behavior, bool]] = {
     "come": (Behavior.APPROACH, False),
     "wave": (Behavior.WAVE_BACK, False),

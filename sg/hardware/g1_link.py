@@ -4,7 +4,7 @@
 unitree_sdk2py (imported lazily): the ``sport`` (LocoClient) and ``arm`` (G1ArmActionClient)
 RPC services, the ``rt/arm_sdk`` upper-body channel, and odometry from ``rt/sportmodestate``.
 It serves the real robot (domain 0, the NIC wired to it) and the simulator's bridge (domain 1,
-loopback) alike. The SDK facts below are from shared/reference/g1/README.md §6.
+loopback) alike. The SDK facts below are in docs/hardware.md, "unitree_sdk2 and DDS".
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """YOLO11n person detection on ONNX Runtime (the standard Ultralytics export), implementing sg's Detector.
 
-Export contract (recognizer.md d.5): input (1, 3, S, S) float32 RGB / 255 with a centred
+Export contract (docs/hardware.md, "YOLO11n person detector (ONNX)"): input (1, 3, S, S) float32 RGB / 255 with a centred
 letterbox padded with 114; output (1, 84, A): rows 0-3 are cx, cy, w, h in letterboxed
 input pixels, rows 4-83 the 80 COCO class scores (already sigmoided, no objectness).
 Person is class 0. NMS is ours (``cv2.dnn.NMSBoxes``), so an export without NMS is expected.

@@ -1,6 +1,6 @@
 """RTMW whole-body pose (top-down, SimCC) on ONNX Runtime, implementing sg's PoseEstimator.
 
-Model contract (recognizer.md d.2-d.3): input (N, 3, H, W) float32, normalised
+Model contract (docs/hardware.md, "RTMW whole-body pose (ONNX)"): input (N, 3, H, W) float32, normalised
 ``(pixel - mean) / std``; outputs ``simcc_x`` (N, 133, W * 2) and ``simcc_y`` (N, 133, H * 2).
 Each track box is padded by 1.25, widened or heightened (never shrunk) to the model's
 aspect ratio, and warped without rotation to the input size.

@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     pools = sorted(POOL_SIZES)
 
     build = sub.add_parser("build", help="write the recordings of a participant pool")
-    build.add_argument("--pool", choices=pools, required=True, help="participant pool (PROTOCOLS.md): lab, adapt or live")
+    build.add_argument("--pool", choices=pools, required=True, help="participant pool (docs/protocols.md): lab, adapt or live")
     build.add_argument("--out", required=True, help="output folder; files go to OUT/<participant>/<gesture>_t<take>.npz")
     build.add_argument("--takes", type=_positive_int, default=5, help="takes per participant and gesture (default 5)")
     build.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated gestures (default: all 10)")

@@ -1,7 +1,7 @@
 """The 10 social gestures as kinematic performances: idle lead-in, onset, stroke, hold, retraction, idle tail.
 
 ``perform(participant, gesture, take)`` is a pure function of the participant's seed, the gesture
-and the take number. Each gesture has its defining configuration (PROTOCOLS.md, issue 3) and
+and the take number. Each gesture has its defining configuration (docs/protocols.md) and
 varies with the participant's style, tempo, amplitude and handedness and from take to take.
 Targets are authored in the chest frame (origin at the neck base) in units of the participant's
 arm length L, so the motion scales with the body. ``m`` is the acting side's lateral sign

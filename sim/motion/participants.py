@@ -1,7 +1,7 @@
 """Participants: anthropometry, handedness, tempo, posture habits, gesture style, clothing colours.
 
 A participant is drawn entirely from its own seed (``Participant.sample``), so the same seed
-always gives the same person. The three pools of PROTOCOLS.md (lab 10, adapt 5, live 5) use
+always gives the same person. The three pools of docs/protocols.md (lab 10, adapt 5, live 5) use
 disjoint seed ranges, so no two participants of different pools share a seed or any draw.
 """
 

@@ -1,6 +1,6 @@
 """The ``sg-recording/1`` file: one participant performing one take, as 3D whole-body keypoints.
 
-Layout of the ``.npz`` (ARCHITECTURE.md, "Recording"):
+Layout of the ``.npz`` (docs/architecture.md, "Recording (`sg-recording/1`)"):
 
 - ``format``: the string ``"sg-recording/1"``;
 - ``joints`` float32 ``(T, 133, 3)``: COCO-WholeBody keypoints in metres, participant frame

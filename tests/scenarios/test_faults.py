@@ -1,6 +1,6 @@
 """Closed-loop fault injection in the MuJoCo world: the run continues and safety stays at zero.
 
-Faults (PROTOCOLS.md "Beyond the paper"): dropped frames, a frozen camera, detector misses, a
+Faults: dropped frames, a frozen camera, detector misses, a
 hallucinated person, a track switch mid-gesture, all-zero keypoint confidence, the person
 leaving mid-gesture. The recognizer is scripted to be adversarial: a below-threshold "come"
 before the stroke (must never be acted on), then confident "stop" alternating with a

@@ -19,7 +19,7 @@ from sg.adaptation.labeling.base import LabelingError, normalize_label
 from sg.adaptation.segments.store import SegmentStore
 from sg.core.types import ALL_CLASSES, LabeledClip, Segment
 
-# What each class looks like, for the prompt (PROTOCOLS.md vocabulary).
+# What each class looks like, for the prompt (docs/protocols.md, "Gesture vocabulary and behaviour map").
 CLASS_DESCRIPTIONS: dict[str, str] = {
     "come": "beckoning the viewer closer with a hand or arm",
     "wave": "waving a raised open hand side to side as a greeting",
