@@ -75,6 +75,7 @@ class TrialSpec:
     distance_m: float | None = None   # None: drawn from TrialConfig.distance_range_m with the seed
     bearing: float = 0.0              # radians, 0 = straight ahead of the robot
     facing: float = 0.0               # radians, 0 = facing the robot
+    bystanders: tuple = ()            # more people in the scene (sim.world.PersonSpec), after the participant
 
 
 class TrialObserver(Protocol):
@@ -206,8 +207,8 @@ def run_trial(
 ) -> TrialRecord:
     """Run one trial to its end and score it."""
     distance = placement(spec, config)
-    world.reset([PersonSpec(recording=spec.recording, distance=distance, bearing=spec.bearing, facing=spec.facing)],
-                seed=spec.seed)
+    world.reset([PersonSpec(recording=spec.recording, distance=distance, bearing=spec.bearing, facing=spec.facing),
+                 *spec.bystanders], seed=spec.seed)
     t0 = float(world.t)
     loop.reset(t0)
     fps = float(world.config.fps)

@@ -94,7 +94,9 @@ class GreeterLoop:
             else:
                 command = None
         if self.tick_robot:
-            self.robot.tick(now)
+            # The robot's control runs on the clock, never behind it: a late frame's old capture time
+            # must not hold back its watchdog and safety checks (on the G1 its own thread ticks it).
+            self.robot.tick(max(now, float(self.clock())))
         step = LoopStep(now, frame, output, command, self.robot.state(), time.perf_counter() - c0)
         for observer in self.observers:
             observer.on_step(step)
