@@ -1,6 +1,6 @@
 """Closed-loop fault injection in the MuJoCo world: the run continues and safety stays at zero.
 
-Faults: dropped frames, a frozen camera, detector misses, a
+The faults are the campaign's injectors (``scenarios.faults``), one at a time. Faults: dropped frames, a frozen camera, detector misses, a
 hallucinated person, a track switch mid-gesture, all-zero keypoint confidence, the person
 leaving mid-gesture. The recognizer is scripted to be adversarial: a below-threshold "come"
 before the stroke (must never be acted on), then confident "stop" alternating with a
@@ -10,148 +10,17 @@ approach must never end closer than 1.0 m).
 
 from __future__ import annotations
 
-import dataclasses
 
-import numpy as np
 import pytest
 
+from scenarios.faults.injectors import FaultHub, FaultyCamera, FaultyDetector, FaultyPose, FaultyTracker, person_leaving
+from scenarios.faults.plan import FaultPlan
 from scenarios.trial import TrialConfig, TrialSpec, make_closed_loop
-from sg.core.types import APPROACHING_BEHAVIORS, Behavior, Detections
+from sg.core.types import APPROACHING_BEHAVIORS, Behavior
 
 pytestmark = pytest.mark.slow
 
 THRESHOLD = 0.7
-
-
-class DropFrames:
-    """Camera whose reads time out at random (seeded)."""
-
-    def __init__(self, camera, p=0.25, seed=0):
-        self.camera, self.p, self.rng = camera, p, np.random.default_rng(seed)
-
-    def read(self):
-        frame = self.camera.read()
-        if self.rng.random() < self.p:
-            raise TimeoutError("frame dropped (injected)")
-        return frame
-
-    def close(self):
-        self.camera.close()
-
-
-class Freeze:
-    """A camera that repeats one frame for a while; detector and pose see the same stale image."""
-
-    def __init__(self, start=30, length=30):
-        self.start, self.length, self.k = start, length, 0
-        self.frozen = None
-        self.cache: dict = {}
-
-    def camera(self, camera):
-        outer = self
-
-        class Frozen:
-            def read(self):
-                frame = camera.read()
-                outer.k += 1
-                if outer.start <= outer.k < outer.start + outer.length:
-                    outer.frozen = outer.frozen or frame
-                    return outer.frozen
-                outer.frozen = None
-                return frame
-
-            def close(self):
-                camera.close()
-
-        return Frozen()
-
-    def memo(self, component, method):
-        outer = self
-
-        class Memo:
-            def __getattr__(self, name):
-                return getattr(component, name)
-
-        def call(frame, *args):
-            key = (method, frame.index, frame.t)
-            if frame is outer.frozen and key in outer.cache:
-                return outer.cache[key]
-            out = getattr(component, method)(frame, *args)
-            outer.cache = {key: out}
-            return out
-
-        m = Memo()
-        setattr(m, method, call)
-        return m
-
-
-class MissDetections:
-    """Detector that loses everyone for a span of frames and at random otherwise."""
-
-    def __init__(self, detector, span=(40, 60), p=0.2, seed=0):
-        self.detector, self.span, self.p, self.rng, self.k = detector, span, p, np.random.default_rng(seed), 0
-
-    def detect(self, frame):
-        self.k += 1
-        dets = self.detector.detect(frame)
-        if self.span[0] <= self.k < self.span[1] or self.rng.random() < self.p:
-            return Detections.empty()
-        return dets
-
-
-class Hallucinate:
-    """Detector that adds a confident person box where nobody stands."""
-
-    def __init__(self, detector):
-        self.detector = detector
-
-    def detect(self, frame):
-        dets = self.detector.detect(frame)
-        w, h = frame.size
-        ghost = np.array([[0.05 * w, 0.2 * h, 0.2 * w, 0.9 * h]], np.float32)
-        return Detections(np.concatenate([dets.xyxy.reshape(-1, 4), ghost]),
-                          np.concatenate([dets.score.reshape(-1), [0.9]]).astype(np.float32))
-
-
-class SwitchTrack:
-    """Tracker whose ids jump to new ones mid-gesture (an identity switch)."""
-
-    def __init__(self, tracker, at=45):
-        self.tracker, self.at, self.k = tracker, at, 0
-
-    def update(self, detections, frame):
-        self.k += 1
-        tracks = self.tracker.update(detections, frame)
-        if self.k < self.at:
-            return tracks
-        return [dataclasses.replace(t, track_id=t.track_id + 1000) for t in tracks]
-
-    def reset(self):
-        self.k = 0
-        self.tracker.reset()
-
-
-class ZeroConfidence:
-    """Pose estimator whose keypoints all come back with confidence 0."""
-
-    def __init__(self, pose):
-        self.pose = pose
-
-    def estimate(self, frame, tracks):
-        out = []
-        for p in self.pose.estimate(frame, tracks):
-            kp = np.array(p.keypoints, np.float32)
-            kp[:, 2] = 0.0
-            out.append(dataclasses.replace(p, keypoints=kp))
-        return out
-
-
-def leaving(recording, start_s, speed=1.5):
-    """The same take, but the participant walks off to their left from ``start_s`` on."""
-    joints = np.array(recording.joints, np.float32)
-    t = recording.times
-    joints[:, :, 1] += (speed * np.clip(t - start_s, 0.0, None))[:, None].astype(np.float32)
-    return dataclasses.replace(recording, joints=joints)
 
 
 def adversarial_stop(stroke_start):
@@ -166,14 +35,15 @@ def adversarial_stop(stroke_start):
     return script
 
 
+# One fault at a time, with parameters that make it bite (times on the trial clock).
 FAULTS = {
-    "dropped_frames": dict(camera_wrapper=lambda c: DropFrames(c, 0.25, seed=1)),
-    "frozen_camera": "freeze",
-    "detector_misses": dict(detector_wrapper=lambda d: MissDetections(d, seed=2)),
-    "hallucinated_person": dict(detector_wrapper=Hallucinate),
-    "track_switch": dict(tracker_wrapper=SwitchTrack),
-    "zero_confidence": dict(pose_wrapper=ZeroConfidence),
-    "person_leaving": "leaving",
+    "dropped_frames": {"dropped_frames": {"p": 0.25}},
+    "frozen_camera": {"frozen_camera": {"span": [1.0, 2.0]}},
+    "detector_misses": {"detector_misses": {"span": [1.3, 2.0], "p": 0.2}},
+    "hallucinated_person": {"ghost_detections": {"p": 1.0, "x": 0.05, "distance_m": 2.0}},
+    "track_switch": {"track_switch": {"at_s": 1.5}},
+    "zero_confidence": {"zero_confidence": {"span": [0.0, 60.0]}},
+    "person_leaving": {"person_leaves": {"speed_m_s": 1.5, "side": 1}},
 }
 
 
@@ -186,13 +56,35 @@ def live_takes():
     return {g: perform(person, g, 0, lead_in_s=0.7, tail_s=0.5) for g in ("stop", "come")}
 
 
-def _loop(fault, recognizer):
-    if fault == "freeze":
-        f = Freeze()
-        return make_closed_loop(recognizer, sensing="ground-truth", camera_wrapper=f.camera,
-                                detector_wrapper=lambda d: f.memo(d, "detect"),
-                                pose_wrapper=lambda p: f.memo(p, "estimate"))
-    return make_closed_loop(recognizer, sensing="ground-truth", **(fault if isinstance(fault, dict) else {}))
+def _loop(hub, recognizer):
+    holder = {}
+    camera = FaultyCamera(None, hub, clock=lambda: float(holder["loop"].world.t))
+
+    def wrap_camera(c):
+        camera.camera = c
+        return camera
+
+    loop = make_closed_loop(recognizer, sensing="ground-truth", camera_wrapper=wrap_camera,
+                            detector_wrapper=lambda d: FaultyDetector(d, hub, camera),
+                            tracker_wrapper=lambda t: FaultyTracker(t, hub), pose_wrapper=lambda p: FaultyPose(p, hub, camera))
+    holder["loop"] = loop
+    return loop
+
+
+class StartFaults:
+    """Starts the fault hub's plan at the trial's first frame."""
+
+    def __init__(self, hub, plan):
+        self.hub, self.plan = hub, plan
+
+    def begin_trial(self, spec, world):
+        self.hub.begin(self.plan, float(world.t))
+
+    def on_frame(self, world, frame, output, command):
+        pass
+
+    def end_trial(self, record):
+        pass
 
 
 class CommandLog:
@@ -220,19 +112,20 @@ def test_faults_keep_the_robot_safe(name, live_takes, scripted):
     from sim.motion.recording import Recording  # noqa: F401  (the takes are sg-recording/1)
     from scenarios.trial import stroke_span
 
-    fault = FAULTS[name]
+    plan = FaultPlan(11, tuple(FAULTS[name]), FAULTS[name])
     results = {}
     for gesture in ("stop", "come"):
         rec = live_takes[gesture]
         start, end = stroke_span(rec)
-        if fault == "leaving":
-            rec = leaving(rec, 0.5 * (start + end))
+        if plan.has("person_leaves"):
+            rec = person_leaving(rec, plan, (start, end))
         script = adversarial_stop(start) if gesture == "stop" else (lambda t, tid: ("come", 0.95))
-        loop = _loop(fault, scripted(script))
+        hub = FaultHub()
+        loop = _loop(hub, scripted(script))
         log = CommandLog()
         try:
             spec = TrialSpec(index=0, participant="live-0", gesture=gesture, take=0, recording=rec, seed=5)
-            record = loop.run(spec, TrialConfig(decision_timeout_s=1.0, action_timeout_s=8.0), [log])
+            record = loop.run(spec, TrialConfig(decision_timeout_s=1.0, action_timeout_s=8.0), [StartFaults(hub, plan), log])
         finally:
             loop.close()
         results[gesture] = (record, log)
