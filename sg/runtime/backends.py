@@ -14,7 +14,7 @@ then checks it against its interface's contract.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -141,7 +141,6 @@ class LoopParts:
     pose: PoseEstimator
     policy: Policy
     robot: Robot
-    extras: dict = field(default_factory=dict)
 
 
 def build_parts(config: BackendConfig, ctx: BuildContext = BuildContext()) -> LoopParts:
