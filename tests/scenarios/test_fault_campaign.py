@@ -239,3 +239,27 @@ def test_a_bad_campaign_option_is_one_clear_error(tmp_path, capsys):
     assert "--traces" in capsys.readouterr().err
     assert main(["--resume", str(tmp_path / "nope")]) == 2
     assert "config.json" in capsys.readouterr().err
+
+
+def test_ray_runs_the_same_rows_as_one_process(traces_file, tmp_path, monkeypatch):
+    """``--ray`` through a stand-in ``ray`` module that runs each task in this process (Ray's API shape)."""
+    import sys
+    from types import SimpleNamespace
+
+    class Ref:
+        def __init__(self, value):
+            self.value = value
+
+    def remote(num_cpus=1):
+        def wrap(fn):
+            return SimpleNamespace(remote=lambda *a: Ref(fn(*a)))
+        return wrap
+
+    fake = SimpleNamespace(is_initialized=lambda: True, init=lambda **kw: None, remote=remote,
+                           wait=lambda refs, num_returns=1: (refs[:num_returns], refs[num_returns:]),
+                           get=lambda ref: ref.value, cancel=lambda ref: None)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    config = CampaignConfig(mode="fast", trials=40, seed=9, traces=(traces_file,))
+    local, _ = run(config, out=str(tmp_path / "local"), progress=False)
+    remote_run, _ = run(config, out=str(tmp_path / "ray"), use_ray=True, progress=False)
+    assert (remote_run / "trials.csv").read_text() == (local / "trials.csv").read_text()
