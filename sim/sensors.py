@@ -67,7 +67,9 @@ class DetectorConfig:
     """Person boxes from a low-resolution segmentation render."""
 
     min_pixels: int = 600                 # full-resolution person pixels below which the person is missed
-    min_visible_keypoints: float = 0.25   # ... or when fewer body keypoints than this fraction are visible
+    min_visible_keypoints: float = 0.25   # ... or when fewer body keypoints than this fraction are visible,
+    large_pixels: int = 20_000            # ... unless this many pixels show: a real detector finds a person who
+                                          # fills the view even when most joints are out of it (someone close)
     false_positive_rate: float = 0.0      # spurious boxes per frame
     box_jitter: float = 0.0               # box corner noise as a fraction of box size
 
@@ -119,7 +121,9 @@ def _face_angles(kp: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
     up = np.cross(fwd, left)
     v = cam_pos - head
     v /= max(np.linalg.norm(v), 1e-9)
-    # Yaw > 0 when the face turns toward the subject's left (docs/hardware.md, "COCO-WholeBody 133 layout"); pitch > 0 looking up.
+    # The convention of sg.hardware.face (docs/hardware.md, "RTMW whole-body pose", Face), and the one the shipped
+    # models were trained on: yaw > 0 when the face turns toward the subject's left; pitch > 0 looking up, i.e. the
+    # camera sits below the face's forward direction.
     yaw = np.arctan2(-np.dot(v, left), np.dot(v, fwd)) / (np.pi / 2)
     pitch = np.arctan2(-np.dot(v, up), np.dot(v, fwd)) / (np.pi / 2)
     toward = 1.0 if np.dot(v, fwd) > 0 else 0.0
@@ -215,7 +219,8 @@ class SegmentationDetector:
         for i, (box, npix) in sorted(self._world.person_boxes().items()):
             ob = self._world.observation(i)
             frac = float(ob.visible[:17].mean())
-            if self.mode == "rendered" and (npix < cfg.min_pixels or frac < cfg.min_visible_keypoints):
+            if self.mode == "rendered" and (npix < cfg.min_pixels or (frac < cfg.min_visible_keypoints
+                                                                    and npix < cfg.large_pixels)):
                 continue
             if cfg.box_jitter > 0:
                 size = np.array([box[2] - box[0], box[3] - box[1]] * 2)

@@ -4,9 +4,12 @@
 from image keypoints, so the real pose path computes it here. Yaw and pitch are ratios in
 about [-1, 1], not angles: yaw is the nose tip's horizontal offset from the midpoint of the
 outer eye corners in half eye-spans (positive = the subject turned to their left, which moves
-the nose toward image +x when they face the camera); pitch is how far the nose tip sits below
-its neutral place between the eye line and the mouth line (positive = looking down). Both are
+the nose toward image +x when they face the camera); pitch is how far the nose tip sits above
+its neutral place between the eye line and the mouth line (positive = looking up, the sign the
+simulated sensor reports and the shipped models were trained on). Both are
 0 for a frontal face. Confidence is the mean landmark confidence of the five points used.
+The simulated pose sensor (``sim.sensors``) reports the same signs; one test builds a head and
+checks both (``tests/sg/hardware/test_doctor.py``).
 """
 
 from __future__ import annotations
@@ -35,5 +38,5 @@ def face_pose_from_keypoints(kp133: np.ndarray) -> tuple[float, float, float]:
     rel = nose - eye_mid
     yaw = float(np.clip(np.dot(rel, across) / half_span, -1.0, 1.0))
     ratio = float(np.dot(rel, down) / eye_to_mouth)
-    pitch = float(np.clip((ratio - NEUTRAL_NOSE_RATIO) / NEUTRAL_NOSE_RATIO, -1.0, 1.0))
+    pitch = float(np.clip((NEUTRAL_NOSE_RATIO - ratio) / NEUTRAL_NOSE_RATIO, -1.0, 1.0))
     return yaw, pitch, conf

@@ -14,7 +14,8 @@ Behaviour -> SDK mapping:
 
 Safety on the robot side, whatever the policy says: forward speed, turn rate and
 acceleration are clipped; no forward motion while anyone is measured closer than the
-social distance (1.0 m) or while the approach would end closer than that; the forward
+social distance (1.0 m), while anyone but the approached person is inside the protective
+distance (1.5 m), or while the approach would end closer than the social distance; the forward
 travel of one approach never exceeds the distance measured when it was commanded minus
 ``stop_at``; every Move lasts only ``move_lease_s`` on the robot, so a dead process stops
 the base by itself; a watchdog stops the base when no fresh prediction arrived for
@@ -82,6 +83,7 @@ class G1RobotConfig:
     approach_gain: float = 0.6             # forward speed per metre still to go
     turn_gain: float = 1.5                 # turn rate per radian of bearing to the person
     social_distance_m: float = SOCIAL_DISTANCE_M
+    protective_distance_m: float = 1.5     # while approaching, anyone else this close stops the base (see _approach_step)
     arrive_tolerance_m: float = 0.05
     distance_timeout_s: float = 0.5        # an approach stops when the person's distance is older than this
     watchdog_s: float = 0.5                # no fresh prediction for this long: stop the base
@@ -100,6 +102,8 @@ class G1RobotConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"G1RobotConfig.{name} must be a positive number, got {value!r}")
+        if not self.protective_distance_m >= self.social_distance_m:
+            raise ValueError(f"G1RobotConfig.protective_distance_m must be >= social_distance_m, got {self.protective_distance_m!r}")
         if self.social_distance_m < SOCIAL_DISTANCE_M:
             raise ValueError(f"G1RobotConfig.social_distance_m must be >= {SOCIAL_DISTANCE_M} m, got {self.social_distance_m}")
         if self.max_forward_speed > 1.0:
@@ -238,9 +242,18 @@ class G1Robot:
         if person is None or now - person.t > cfg.distance_timeout_s:
             self._halt(now, "approach: the person's distance is not fresh")
             return
-        nearest = min((p.distance for p in self._people.values() if now - p.t <= cfg.distance_timeout_s), default=math.inf)
+        fresh = [(tid, p) for tid, p in self._people.items() if now - p.t <= cfg.distance_timeout_s]
+        nearest = min((p.distance for _, p in fresh), default=math.inf)
         if nearest < cfg.social_distance_m:
             self._halt(now, f"social distance: a person at {nearest:.2f} m")
+            return
+        # Anyone but the approached person is a bystander who may step into the path: the base stops
+        # while one is inside the protective distance, far enough out that a person walking in at
+        # 1.4 m/s is not yet within the social distance when the base has braked (perception ~0.1 s,
+        # braking ~0.15 s at the G1's walking speed).
+        bystander = min((p.distance for tid, p in fresh if tid != cmd.track_id), default=math.inf)
+        if bystander < cfg.protective_distance_m:
+            self._halt(now, f"protective distance: someone else at {bystander:.2f} m")
             return
         remaining = min(person.distance - stop_at, plan.budget_m)
         if remaining <= cfg.arrive_tolerance_m:

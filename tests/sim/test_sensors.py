@@ -179,3 +179,23 @@ def test_face_angles_follow_the_head(world, standing_recording):
 def test_unknown_sensing_mode_is_rejected(world):
     with pytest.raises(SensorError, match="mode"):
         SegmentationDetector(world, mode="magic")
+
+
+def test_a_person_close_enough_to_fill_the_view_is_detected_with_few_joints_in_it():
+    """At 0.75 m, side-on, fewer than a quarter of the body joints are in view, but the person fills it."""
+    import math
+
+    from sim.motion.participants import make_pool
+    from sim.motion.transitions import idle
+
+    w = World(WorldConfig(), seed=0)
+    try:
+        w.reset([PersonSpec(idle(make_pool("lab", 1)[0], 2.0), distance=0.75, bearing=0.0, facing=math.pi / 2,
+                            hand_prop="none")])
+        w.step()
+        frame = w.camera.read()
+        (box, pixels), = w.person_boxes().values()
+        assert w.observation(0).visible[:17].mean() < w.detector.config.min_visible_keypoints
+        assert pixels >= w.detector.config.large_pixels and len(w.detector.detect(frame)) == 1
+    finally:
+        w.close()

@@ -24,7 +24,7 @@ def test_face_pose_is_zero_for_a_frontal_face_and_signed_when_turned():
     assert abs(yaw) < 1e-6 and abs(pitch) < 1e-6 and conf == pytest.approx(0.9)
     assert face_pose_from_keypoints(_face(5, 0))[0] == pytest.approx(0.5)   # nose toward the subject's left eye
     assert face_pose_from_keypoints(_face(-30, 0))[0] == -1.0               # clipped
-    assert face_pose_from_keypoints(_face(0, 5))[1] > 0                       # nose lower: looking down
+    assert face_pose_from_keypoints(_face(0, 5))[1] < 0                       # nose lower: looking down (up is positive)
 
 
 def test_face_pose_of_an_unseen_face_is_unknown():

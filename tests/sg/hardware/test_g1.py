@@ -128,6 +128,26 @@ def test_anyone_inside_the_social_distance_halts_the_approach(robot):
     assert any("social distance" in what for _, what in robot.events)
 
 
+def test_a_bystander_inside_the_protective_distance_halts_the_approach_the_target_does_not(robot):
+    """Someone else at 1.3 m may step into the path: the base stops; the approached person at 1.3 m is approached on."""
+    scene = Scene(robot, distance=3.0)
+    robot.execute(Command(Behavior.APPROACH, 0.0, track_id=1, target_distance=3.0))
+    scene.run(1.0)
+    bystander = Seen(2, 1.3, np.array([0, 0, 50, 300], np.float32), scene.t + DT)
+    scene.run(DT, others=(bystander,))
+    s = robot.state()
+    assert not s.moving and s.behavior == Behavior.HALT
+    assert any("protective distance" in what for _, what in robot.events)
+
+    robot.reset(scene.t)
+    near = Scene(robot, distance=1.3)
+    near.t = scene.t
+    robot.execute(Command(Behavior.APPROACH, near.t, track_id=1, target_distance=1.3))
+    near.run(0.5)
+    assert robot.state().behavior == Behavior.APPROACH and calls(robot, "move")[-1][0] > 0
+    assert near.distance < 1.3
+
+
 def test_halt_stops_the_base_immediately(robot):
     scene = Scene(robot, distance=3.0)
     robot.execute(Command(Behavior.HANDSHAKE, 0.0, track_id=1, target_distance=3.0))
