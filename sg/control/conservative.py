@@ -69,7 +69,7 @@ class ConservativeParams:
                 raise ConservativeParamsError(f"class_thresholds: unknown class {name!r}; known: {sorted(BEHAVIOR_MAP)}")
             _check_probability(f"class_thresholds[{name!r}]", value)
         for name in self.face_gated_classes:
-            if name not in BEHAVIOR_MAP:
+            if not isinstance(name, str) or name not in BEHAVIOR_MAP:
                 raise ConservativeParamsError(f"face_gated_classes: unknown class {name!r}; known: {sorted(BEHAVIOR_MAP)}")
         if STOP in self.face_gated_classes:
             raise ConservativeParamsError("face_gated_classes: 'stop' must never wait for face presence")
@@ -131,18 +131,31 @@ class ConservativeParams:
         """Read a JSON file written by :meth:`save` (or by hand), validating every field."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as e:
             raise ConservativeParamsError(f"{path}: cannot read policy parameters ({e.strerror})") from None
+        except UnicodeDecodeError as e:
+            reason = f"not UTF-8 text: {e.reason} at byte {e.start}"
+            raise ConservativeParamsError(f"{path}: not valid JSON ({reason})") from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:
             raise ConservativeParamsError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+        except (ValueError, RecursionError) as e:  # integers of over 4300 digits, absurd nesting
+            reason = e if isinstance(e, ValueError) else "nested too deeply"
+            raise ConservativeParamsError(f"{path}: not valid JSON ({reason})") from None
         return cls.from_dict(data, source=str(path))
 
 
+def _is_finite(value: int | float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float
+        return False
+
+
 def _check_number(name: str, value, low: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < low:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _is_finite(value) or value < low:
         raise ConservativeParamsError(f"{name}: expected a finite number >= {low}, got {value!r}")
 
 

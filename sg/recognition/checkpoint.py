@@ -88,8 +88,9 @@ def read_metadata(path: str | os.PathLike) -> dict:
         raise CheckpointError(f"{path}: field {_META_KEY!r} missing from the header (not an sg checkpoint)")
     try:
         meta = json.loads(raw)
-    except json.JSONDecodeError as exc:
-        raise CheckpointError(f"{path}: field {_META_KEY!r} is not valid JSON ({exc})") from None
+    except (ValueError, RecursionError) as exc:  # bad JSON, integers of over 4300 digits, absurd nesting
+        reason = exc if isinstance(exc, ValueError) else "nested too deeply"
+        raise CheckpointError(f"{path}: field {_META_KEY!r} is not valid JSON ({reason})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: field 'format' must be {FORMAT!r}, got {meta.get('format') if isinstance(meta, dict) else meta!r}")
     return meta
@@ -104,6 +105,8 @@ def load_checkpoint(path: str | os.PathLike, expected_layout: str | None = None
     for key in ("classes", "layout", "model_config", "weights_sha256"):
         if key not in meta:
             raise CheckpointError(f"{path}: metadata field {key!r} missing")
+    if not isinstance(meta["weights_sha256"], str):
+        raise CheckpointError(f"{path}: field 'weights_sha256' must be a hex string, got {meta['weights_sha256']!r}")
     if expected_layout is not None and meta["layout"] != expected_layout:
         raise CheckpointError(f"{path}: field 'layout' is {meta['layout']!r}, but this system uses {expected_layout!r}")
     temperature_of(meta, path)
@@ -115,7 +118,33 @@ def load_checkpoint(path: str | os.PathLike, expected_layout: str | None = None
     if digest != meta["weights_sha256"]:
         raise CheckpointError(f"{path}: field 'weights_sha256' does not match the weights "
                               f"(stored {meta['weights_sha256'][:12]}, computed {digest[:12]}): file tampered or corrupt")
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f"{path}: tensor {name!r} holds NaN or infinite weights")
     return state, meta
+
+
+def _check_config_scale(path: str | os.PathLike, cfg: dict, state: dict[str, torch.Tensor]) -> None:
+    """Refuse a ``model_config`` whose numbers no model of these weights can have, before building one.
+
+    A model has no more stages or list entries than tensors, and no number in its config above its
+    weight count; a forged config (a width of 10**9, a million stages) would otherwise make the loader
+    build, and allocate, a model of any size before its shapes could be compared with the file's.
+    """
+    n_tensors, n_weights = len(state), sum(t.numel() for t in state.values())
+    for key, value in cfg.items():
+        values = value if isinstance(value, list) else [value]
+        if len(values) > n_tensors:
+            raise CheckpointError(f"{path}: field 'model_config.{key}' has {len(values)} entries, more than the "
+                                  f"{n_tensors} tensors in the file")
+        for v in values:
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not abs(v) <= n_weights:
+                raise CheckpointError(f"{path}: field 'model_config.{key}' is {v!r}: out of range for a model of "
+                                      f"{n_weights} weights")
+    stages = cfg.get("num_stages")
+    if isinstance(stages, int) and stages > n_tensors:
+        raise CheckpointError(f"{path}: field 'model_config.num_stages' is {stages}, more than the {n_tensors} "
+                              "tensors in the file")
 
 
 def load_model(path: str | os.PathLike, expected_layout: str | None = None):
@@ -123,20 +152,38 @@ def load_model(path: str | os.PathLike, expected_layout: str | None = None):
     from sg.recognition.model import DualStreamGCN, ModelConfig, ModelConfigError
 
     state, meta = load_checkpoint(path, expected_layout)
+    classes = meta["classes"]
+    if (not isinstance(classes, list) or len(classes) < 2 or not all(isinstance(c, str) for c in classes)
+            or len(set(classes)) != len(classes)):
+        raise CheckpointError(f"{path}: field 'classes' must be a list of at least 2 distinct names, got {classes!r}")
+    if not isinstance(meta["model_config"], dict):
+        raise CheckpointError(f"{path}: field 'model_config' must be an object, got {meta['model_config']!r}")
+    _check_config_scale(path, meta["model_config"], state)
     try:
         config = ModelConfig.from_dict(meta["model_config"])
-    except (ModelConfigError, TypeError, ValueError) as exc:
+        # Every stage mixes its channels densely, so a model needs at least this many weights (a
+        # valid config has 3.7x more or above): a larger bound cannot describe the file's weights.
+        widths = config.stage_channels()
+        least = (2 * sum(c * c for c in widths) + config.d_model ** 2 + len(classes) * config.d_model
+                 + config.in_channels * (widths[0] if widths else 0))
+        too_big = least > sum(t.numel() for t in state.values())
+    except (ModelConfigError, TypeError, ValueError, ArithmeticError) as exc:
         raise CheckpointError(f"{path}: field 'model_config' is invalid ({exc})") from None
+    if too_big:
+        raise CheckpointError(f"{path}: field 'model_config' describes a model of at least {least} weights, "
+                              "more than the file holds")
     if config.layout != meta["layout"]:
         raise CheckpointError(f"{path}: field 'layout' {meta['layout']!r} disagrees with model_config.layout {config.layout!r}")
-    classes = meta["classes"]
-    if not isinstance(classes, list) or len(classes) < 2 or not all(isinstance(c, str) for c in classes):
-        raise CheckpointError(f"{path}: field 'classes' must be a list of at least 2 names, got {classes!r}")
-    model = DualStreamGCN(config, len(classes))
+    try:
+        model = DualStreamGCN(config, len(classes))
+    except Exception as exc:  # any failure to build the model described is a bad config
+        raise CheckpointError(f"{path}: field 'model_config' describes no buildable model ({exc})") from None
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else "mismatch"
-        raise CheckpointError(f"{path}: weights do not fit the model described by 'model_config' ({first})") from None
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        first = lines[1] if len(lines) > 1 else (lines[0] if lines else "mismatch")
+        raise CheckpointError(f"{path}: weights do not fit the model described by 'model_config' and 'classes' "
+                              f"({first})") from None
     model.eval()
     return model, meta

@@ -40,6 +40,17 @@ def _check_points(source: str, name: str, arr: np.ndarray, ndim: int, last: int)
         raise _fail(source, name, f"confidence outside [0, 1] (min {conf.min():.3g}, max {conf.max():.3g})")
 
 
+def _member(source: str, npz: np.lib.npyio.NpzFile, name: str) -> np.ndarray:
+    """One array of the file; a member numpy cannot read as a plain array is an error of that field."""
+    try:
+        arr = npz[name]
+    except Exception as exc:  # object arrays (they need pickle), truncated or corrupt members, impossible shapes
+        raise _fail(source, name, f"cannot be read ({exc})") from None
+    if not isinstance(arr, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
+        raise _fail(source, name, "is not a .npy array")
+    return arr
+
+
 @dataclass(frozen=True)
 class WindowDataset:
     """N skeleton windows with labels, subjects and clip ids (contract A of the design)."""
@@ -140,30 +151,40 @@ class WindowDataset:
             raise WindowDatasetError(f"{source}: file not found") from None
         except Exception as exc:  # zip/format errors from numpy: report them at the file level
             raise WindowDatasetError(f"{source}: not a readable .npz file ({exc})") from None
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise WindowDatasetError(f"{source}: not a readable .npz file (it holds a single .npy array)")
         with npz:
             fields = set(npz.files)
             required = {"format", "body", "hands", "face", "label", "subject", "clip", "classes", "image_size"}
             missing = sorted(required - fields)
             if missing:
                 raise WindowDatasetError(f"{source}: missing field(s) {missing}")
+            arrays = {k: _member(source, npz, k) for k in sorted(required | (fields & {"meta"}))}
+        fmt = str(arrays["format"])
+        if fmt != FORMAT:
+            raise _fail(source, "format", f"expected {FORMAT!r}, got {fmt!r}")
+        meta = {}
+        if "meta" in arrays:
+            if arrays["meta"].shape != () or arrays["meta"].dtype.kind != "U":
+                raise _fail(source, "meta", f"expected a JSON string, got dtype {arrays['meta'].dtype} "
+                                            f"shape {arrays['meta'].shape}")
             try:
-                fmt = str(npz["format"])
-                if fmt != FORMAT:
-                    raise _fail(source, "format", f"expected {FORMAT!r}, got {fmt!r}")
-                arrays = {k: npz[k] for k in required - {"format"}}
-                meta = json.loads(str(npz["meta"])) if "meta" in fields else {}
-            except WindowDatasetError:
-                raise
-            except ValueError as exc:  # object arrays need pickle, truncated members, bad JSON
-                raise WindowDatasetError(f"{source}: cannot read fields ({exc})") from None
+                meta = json.loads(str(arrays["meta"]))
+            except (ValueError, RecursionError) as exc:  # bad JSON, integers of over 4300 digits, absurd nesting
+                reason = exc if isinstance(exc, ValueError) else "nested too deeply"
+                raise _fail(source, "meta", f"not valid JSON ({reason})") from None
         for name in ("body", "hands", "face"):
             if not np.issubdtype(arrays[name].dtype, np.floating):
                 raise _fail(source, name, f"expected a float array, got dtype {arrays[name].dtype}")
         if not np.issubdtype(arrays["label"].dtype, np.integer):
             raise _fail(source, "label", f"expected integers, got dtype {arrays['label'].dtype}")
+        for name in ("subject", "clip", "classes"):
+            if arrays[name].dtype.kind != "U":
+                raise _fail(source, name, f"expected strings, got dtype {arrays[name].dtype}")
         size = arrays["image_size"].reshape(-1)
-        if size.shape != (2,):
-            raise _fail(source, "image_size", f"expected (width, height), got {size.tolist()}")
+        if size.shape != (2,) or size.dtype.kind not in "iu":
+            got = size.tolist() if size.size <= 4 else f"shape {arrays['image_size'].shape}"
+            raise _fail(source, "image_size", f"expected (width, height) integers, got {got} (dtype {size.dtype})")
         try:
             return cls(arrays["body"], arrays["hands"], arrays["face"], arrays["label"], arrays["subject"],
                        arrays["clip"], tuple(arrays["classes"].reshape(-1).tolist()), (int(size[0]), int(size[1])),

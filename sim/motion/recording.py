@@ -106,7 +106,7 @@ def _check_appearance(appearance: object, source: str) -> None:
             raise _fail(source, f"meta.appearance.{key}", "missing")
         try:
             rgb = np.asarray(colour, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise _fail(source, f"meta.appearance.{key}", f"not a colour: {colour!r}") from None
         if rgb.shape != (3,) or not np.all(np.isfinite(rgb)) or rgb.min() < 0.0 or rgb.max() > 1.0:
             raise _fail(source, f"meta.appearance.{key}", f"must be 3 floats in [0, 1], got {colour!r}")
@@ -196,11 +196,22 @@ def save_recording(path: str | os.PathLike, rec: Recording) -> Path:
     return path
 
 
-def _scalar_str(data: np.lib.npyio.NpzFile, key: str, source: str) -> str:
+def _scalar_str(data: dict[str, np.ndarray], key: str, source: str) -> str:
     value = data[key]
     if value.shape != () or value.dtype.kind != "U":
         raise _fail(source, key, f"must be a string, got dtype {value.dtype} shape {value.shape}")
     return str(value)
+
+
+def _member(data: np.lib.npyio.NpzFile, key: str, source: str) -> np.ndarray:
+    """One array of the file; a member numpy cannot read as a plain array is an error of that field."""
+    try:
+        value = data[key]
+    except Exception as exc:  # object arrays (they need pickle), truncated or corrupt members, impossible shapes
+        raise _fail(source, key, f"cannot be read ({exc})") from None
+    if not isinstance(value, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
+        raise _fail(source, key, "is not a .npy array")
+    return value
 
 
 def load_recording(path: str | os.PathLike) -> Recording:
@@ -210,35 +221,35 @@ def load_recording(path: str | os.PathLike) -> Recording:
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise RecordingError(f"{source}: no such file") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except Exception as exc:  # zip and format errors of every kind: report them at the file level
         raise RecordingError(f"{source}: not a readable .npz file ({exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise RecordingError(f"{source}: not a readable .npz file (it holds a single .npy array)")
     with data:
-        try:
-            missing = [key for key in REQUIRED_KEYS if key not in data.files]
-            if missing:
-                raise _fail(source, missing[0], f"missing (required: {', '.join(REQUIRED_KEYS)})")
-            fmt = _scalar_str(data, "format", source)
-            if fmt != FORMAT:
-                raise _fail(source, "format", f"expected {FORMAT!r}, got {fmt!r}")
-            fps_array = data["fps"]
-            if fps_array.shape != () or fps_array.dtype.kind not in "fiu":
-                raise _fail(source, "fps", f"must be a number, got dtype {fps_array.dtype} shape {fps_array.shape}")
-            try:
-                meta = json.loads(_scalar_str(data, "meta", source))
-            except json.JSONDecodeError as exc:
-                raise _fail(source, "meta", f"not valid JSON ({exc})") from None
-            rec = Recording(
-                joints=data["joints"],
-                fps=float(fps_array),
-                label=_scalar_str(data, "label", source),
-                participant=_scalar_str(data, "participant", source),
-                phases=data["phases"],
-                meta=meta,
-            )
-        except (ValueError, zipfile.BadZipFile, EOFError, OSError) as exc:
-            if isinstance(exc, RecordingError):
-                raise
-            raise RecordingError(f"{source}: corrupt array in file ({exc})") from None
+        missing = [key for key in REQUIRED_KEYS if key not in data.files]
+        if missing:
+            raise _fail(source, missing[0], f"missing (required: {', '.join(REQUIRED_KEYS)})")
+        arrays = {key: _member(data, key, source) for key in REQUIRED_KEYS}
+    fmt = _scalar_str(arrays, "format", source)
+    if fmt != FORMAT:
+        raise _fail(source, "format", f"expected {FORMAT!r}, got {fmt!r}")
+    fps_array = arrays["fps"]
+    if fps_array.shape != () or fps_array.dtype.kind not in "fiu":
+        raise _fail(source, "fps", f"must be a number, got dtype {fps_array.dtype} shape {fps_array.shape}")
+    meta_text = _scalar_str(arrays, "meta", source)
+    try:
+        meta = json.loads(meta_text)
+    except (ValueError, RecursionError) as exc:  # bad JSON, integers of over 4300 digits, absurd nesting
+        reason = exc if isinstance(exc, ValueError) else "nested too deeply"
+        raise _fail(source, "meta", f"not valid JSON ({reason})") from None
+    rec = Recording(
+        joints=arrays["joints"],
+        fps=float(fps_array),
+        label=_scalar_str(arrays, "label", source),
+        participant=_scalar_str(arrays, "participant", source),
+        phases=arrays["phases"],
+        meta=meta,
+    )
     validate_recording(rec, source=source)
     return rec
 

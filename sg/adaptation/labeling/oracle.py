@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,16 +78,39 @@ class GroundTruth:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "GroundTruth":
-        """Read timelines written by :meth:`save`."""
+        """Read timelines written by :meth:`save`; raise :class:`LabelingError` naming the file and field."""
         try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise LabelingError(f"{path}: not a readable ground-truth file ({e})") from None
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except (OSError, ValueError, RecursionError) as e:  # unreadable, not UTF-8, not JSON, nested too deeply
+            raise LabelingError(f"{path}: not a readable ground-truth file "
+                                f"({'nested too deeply' if isinstance(e, RecursionError) else e})") from None
         if not isinstance(data, dict) or data.get("format") != "sg-ground-truth/1":
             raise LabelingError(f"{path}: field format must be 'sg-ground-truth/1'")
         if not isinstance(data.get("timelines"), dict):
             raise LabelingError(f"{path}: field timelines must be an object")
-        return cls({k: [tuple(iv) for iv in v] for k, v in data["timelines"].items()})
+        timelines = {}
+        for key, intervals in data["timelines"].items():
+            if not isinstance(intervals, list):
+                raise LabelingError(f"{path}: field timelines[{key!r}] must be a list of [t_start, t_end, label]")
+            timelines[key] = [_interval(f"{path}: field timelines[{key!r}][{i}]", iv) for i, iv in enumerate(intervals)]
+        return cls(timelines)
+
+
+def _interval(where: str, iv: object) -> Interval:
+    """One loaded interval as (t_start, t_end, label): finite times in order and a string label."""
+    if not isinstance(iv, list) or len(iv) != 3 or not isinstance(iv[2], str):
+        raise LabelingError(f"{where}: expected [t_start, t_end, label], got {iv!r}")
+    times = []
+    for t in iv[:2]:
+        if isinstance(t, bool) or not isinstance(t, (int, float)):
+            raise LabelingError(f"{where}: times must be numbers, got {iv!r}")
+        try:
+            times.append(float(t))
+        except OverflowError:  # an integer too large for a float
+            times.append(math.inf)
+    if not (math.isfinite(times[0]) and math.isfinite(times[1]) and times[1] > times[0]):
+        raise LabelingError(f"{where}: expected finite t_start < t_end, got {iv!r}")
+    return times[0], times[1], iv[2]
 
 
 @dataclass(frozen=True)
