@@ -1,10 +1,12 @@
-"""Table 5 layout, run folder files and atomic CSV rewrites."""
+"""Table 5 layout, run folder files (figures included) and atomic CSV rewrites."""
 
 import csv
 import json
 from datetime import datetime, timezone
 
+import cv2
 import numpy as np
+import pytest
 
 from scenarios.metrics import WindowScore, score_trial, summarize
 from scenarios.report import PAPER_TABLE5, RunFolder, format_table5
@@ -57,5 +59,34 @@ def test_run_folder_writes_all_files(tmp_path):
     assert rows[0]["first_action"] == "halt" and rows[0]["success"] == "True"
     data = json.loads(run.summary_path.read_text())
     assert data["config"]["seed"] == 3 and data["groups"]["overall"]["success"] == 2 == summary["groups"]["overall"]["success"]
-    assert "| stop | Halt | 1/1 | 15/15 | 1/1 | 14/15 |" in run.report_path.read_text()
+    report = run.report_path.read_text()
+    assert "| stop | Halt | 1/1 | 15/15 | 1/1 | 14/15 |" in report
     assert not [p for p in run.path.iterdir() if p.name.startswith(".")]   # no temp files left
+    for name in FIGURES:   # the figures lie in the run folder, embedded by relative links
+        assert (run.path / name).read_bytes()[:4] == b"\x89PNG" and f"]({name})" in report
+        assert cv2.imread(str(run.path / name)) is not None
+
+
+FIGURES = ("confusion_recognition.png", "confusion_behaviour.png", "success_vs_paper.png", "time_to_action.png",
+           "closest_approach.png")
+
+
+def test_same_trials_give_the_same_figures_and_a_broken_figure_keeps_the_report(tmp_path, monkeypatch):
+    import scenarios.report as report
+
+    records = [record(1, "wave", "wave", Behavior.WAVE_BACK), record(0, "stop", "come", None)]
+    a, b = RunFolder(tmp_path / "a", "greeter"), RunFolder(tmp_path / "b", "greeter")
+    a.finish(records, {"seed": 3})
+    b.finish(records, {"seed": 3})
+    for name in FIGURES:
+        assert (a.path / name).read_bytes() == (b.path / name).read_bytes()
+
+    def broken(*args, **kwargs):
+        raise ValueError("no figure today")
+
+    monkeypatch.setattr(report, "histogram", broken)
+    c = RunFolder(tmp_path / "c", "greeter")
+    with pytest.warns(RuntimeWarning, match="figures not drawn"):
+        c.finish(records, {"seed": 3})
+    text = c.report_path.read_text()
+    assert "| wave | Wave back | 1/1 |" in text and "no figure today" in text and "](" not in text
