@@ -20,7 +20,8 @@
 
 Everything lands in one run folder ``<out>/adaptation-<UTC time>/``: the deployment trials and
 segment store, the ground truth, the pseudo-labelled and test window sets, the adapted
-checkpoint (when the gate passed), ``adaptation.json`` and ``adaptation.md``.
+checkpoint (when the gate passed), ``adaptation.json``, ``adaptation.md`` and the figure it embeds,
+``per_class_before_after.png`` (per-class test clip accuracy, base and fine-tuned).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ PAPER_TABLE4 = {
     "accuracy": (64.6, 87.9), "macro_f1": (56.7, 88.5), "original_accuracy": (98.5, 98.5), "new_accuracy": (None, 67.6),
 }
 PAPER_COUNTS = {"clips_proposed": 271, "clips_kept": 71, "labels_rejected": 4, "pseudo_clips": 67}
+PER_CLASS_NAME = "per_class_before_after.png"   # per-class test clip accuracy, base and fine-tuned (scenarios.plots)
 
 
 @dataclass(frozen=True)
@@ -512,17 +514,31 @@ def run(config: AdaptationProtocolConfig, progress: bool = True, resume: str | o
         atomic_write_bytes(dest, Path(checkpoint).read_bytes())
         results["installed"] = str(dest)
     atomic_write_bytes(folder / "adaptation.json", json.dumps(results, indent=1).encode())
+    from scenarios.plots import per_class_before_after
+
+    tuned_per_class = test_res["fine_tuned"]["per_class"] if test_res["fine_tuned"] else None
+    per_class_before_after(folder / PER_CLASS_NAME,
+                           [c for c in ALL_CLASSES if c in test_res["base"]["per_class"] or c in (tuned_per_class or {})],
+                           test_res["base"]["per_class"], tuned_per_class,
+                           new=[c for c in ALL_CLASSES if c not in ORIGINAL_CLASSES],
+                           labels=("base", "fine-tuned" + ("" if checkpoint is not None else " (refused by the gate)")),
+                           title=f"held-out test clips ({test_res['base']['clips']}), clip = majority vote of its windows")
     md = (f"# Offline deployment adaptation (P4, paper Table 4)\n\n{format_table4(results)}\n\n"
+          f"![Per-class clip accuracy on the test set, base and fine-tuned]({PER_CLASS_NAME})\n\n"
           f"## Gate (validation clips held out of the training sets)\n\n{results['gate_table']}\n\n"
           f"Wall time: {results['wall_time_s']} s on {results['machine']}.\n\nCommand: `{command}`\n")
     atomic_write_bytes(folder / "adaptation.md", md.encode())
     return folder, results
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of the adaptation protocol."""
-    p = argparse.ArgumentParser(prog="python -m scenarios.adaptation", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m scenarios.adaptation", formatter_class=_HelpFormatter,
+                                description=__doc__ + "\nThe protocol and its metrics: docs/protocols.md, P4.\n")
     p.add_argument("--base", default=BASE7_CHECKPOINT,
                    help="the deployed 7-class checkpoint (python -m sg.recognition.train on the lab pool's 7 classes)")
     p.add_argument("--rehearsal", default="data/lab.npz",
@@ -541,7 +557,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="keypoints from the rendered head camera, or exact projected keypoints")
     p.add_argument("--seed", type=int, default=0, help="seed of placements, noise, labelling errors and review")
-    p.add_argument("--workers", type=int, default=1, help="worker processes for the deployment trials and the test set")
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes for the deployment trials and the test set (0: one per CPU core); results "
+                        "do not depend on it")
     p.add_argument("--wrong-label-rate", type=float, default=0.056, help="oracle labeler: wrong labels (paper: 5.6%%)")
     p.add_argument("--jitter", type=float, default=0.3, help="oracle labeler: std of clip-boundary jitter, seconds")
     p.add_argument("--reviewer-accuracy", type=float, default=1.0,
@@ -552,7 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "roll): uncertain spans are often one 0.5 s window, and the labeller must see the whole 2-4 s "
                         "gesture around it")
     p.add_argument("--merge-gap-s", type=float, default=None,
-                   help="miner: also merge uncertain windows of a track this many seconds apart (default: --context-s, "
+                   help="miner: also merge uncertain windows of a track this many seconds apart (unset: --context-s, "
                         "so no moment is saved in two clips; 0 = only overlapping windows merge)")
     p.add_argument("--epochs", type=int, default=50, help="fine-tuning epochs (paper: 50)")
     p.add_argument("--lr", type=float, default=0.005, help="fine-tuning learning rate (paper: 0.005)")
@@ -561,13 +579,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs", help="root of run folders (writes <out>/adaptation-<UTC time>/)")
     p.add_argument("--install", default=None, metavar="PATH",
                    help=f"copy the adapted checkpoint here when the gate passes (e.g. {DEFAULT_CHECKPOINT}, "
-                        "the greeter's default); its metadata records the commands that produced it")
+                        "the greeter's default); its metadata records the commands that produced it; unset: "
+                        "nothing is installed")
     p.add_argument("--resume", default=None, metavar="RUN_FOLDER",
                    help="continue an interrupted run in its folder (same flags): finished sessions, labels, decisions, "
                         "the test set and the fine-tune's last epoch are kept; with other fine-tuning flags "
                         "(--rehearsal-clips, --epochs, --lr, --freeze-epochs, --batch-size) the finished deployment is "
-                        "fine-tuned again and the earlier fine-tune is set aside")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+                        "fine-tuned again and the earlier fine-tune is set aside; unset: a new run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -575,9 +594,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point."""
     args = build_parser().parse_args(argv)
     try:
+        if args.workers < 0:
+            raise ProtocolError(f"--workers must be >= 0 (0: one per CPU core), got {args.workers}")
         config = AdaptationProtocolConfig(
             base=args.base, rehearsal=args.rehearsal, participants=args.participants, deploy_takes=args.deploy_takes,
-            test_takes=args.test_takes, test_participants=args.test_participants, sensing=args.sensing, seed=args.seed, workers=args.workers,
+            test_takes=args.test_takes, test_participants=args.test_participants, sensing=args.sensing, seed=args.seed,
+            workers=args.workers or os.cpu_count() or 1,
             wrong_label_rate=args.wrong_label_rate, jitter_s=args.jitter, reviewer_accuracy=args.reviewer_accuracy,
             min_clip_s=args.min_clip_s, context_s=args.context_s, merge_gap_s=args.merge_gap_s, sustain_s=args.sustain_s,
             rehearsal_clips=args.rehearsal_clips or None, epochs=args.epochs, lr=args.lr,

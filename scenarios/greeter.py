@@ -26,6 +26,7 @@ from scenarios.report import RunFolder, format_table5
 from scenarios.trial import (ClosedLoop, ProtocolError, TrialConfig, TrialSpec, gesture_onset, lead_in, make_closed_loop,
                              stroke_span, trial_seed)
 from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.cli import NameList, make_parser
 from sg.core.io import atomic_write_text
 from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES
@@ -131,7 +132,7 @@ def load_policy_params(path: str | None):
     if path is None:
         return ConservativeParams()
     if not Path(path).is_file():
-        raise ProtocolError(f"--policy {path}: file not found")
+        raise ProtocolError(f"--policy-params {path}: file not found")
     return ConservativeParams.load(path)
 
 
@@ -294,20 +295,19 @@ def run_protocol(config: GreeterConfig, *, progress: bool = True, title: str = "
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of the greeter protocol."""
-    p = argparse.ArgumentParser(
-        prog="python -m scenarios.greeter",
-        description="Run the paper's live closed-loop greeter protocol (P5, Table 5) in simulation: each live "
+    from sg.runtime.backends import POLICIES
+
+    p = make_parser("python -m scenarios.greeter", "Run the paper's live closed-loop greeter protocol (P5, Table 5) in simulation: each live "
                     "participant performs each gesture several times in front of the simulated G1, whose rendered "
-                    "head camera feeds the SocioGesture perception stack and the conservative controller.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "head camera feeds the SocioGesture perception stack and the conservative controller. "
+                    "The protocol and its metrics: docs/protocols.md.")
     p.add_argument("--participants", type=int, default=5, help="number of live-pool participants (the pool has 5)")
     p.add_argument("--trials", type=int, default=3, help="trials per gesture per participant")
-    p.add_argument("--gestures", nargs="+", default=list(ALL_CLASSES), metavar="GESTURE",
-                   help=f"gestures to run (default all 10): {' '.join(ALL_CLASSES)}")
+    p.add_argument("--gestures", nargs="+", action=NameList, default=list(ALL_CLASSES), metavar="NAME",
+                   help="gestures to run, space- or comma-separated")
     p.add_argument("--seed", type=int, default=0, help="seed of placements, sensor noise and rendering; same seed, same run")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                   help="worker processes (default: 2, or 1 on a one-core machine); trials are independent, "
-                        "results do not depend on this number")
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes (0: one per CPU core); trials are independent, results do not depend on it")
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="rendered: keypoints from the rendered head camera (depth/segmentation visibility + noise); "
                         "ground-truth: projected keypoints without occlusion or noise, to separate recognizer "
@@ -316,17 +316,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as deployed in the paper), onnx (ONNX Runtime, faster "
                         "on CPU, needs onnxruntime), auto (onnx when installed)")
-    p.add_argument("--policy", metavar="FILE", default=None,
-                   help="ConservativeParams JSON (threshold, cooldown, approach distance); default: the paper's values")
+    p.add_argument("--policy", metavar="NAME", default="conservative",
+                   help=f"greeter policy, by its registry name ({', '.join(sorted(POLICIES))}; the harness runs "
+                        "conservative); its parameters come from --policy-params FILE. A JSON file given here is "
+                        "read as --policy-params FILE, the older spelling, with a warning")
+    p.add_argument("--policy-params", metavar="FILE", default=None,
+                   help="ConservativeParams JSON (threshold, cooldown, approach distance; policies/params/ holds "
+                        "paper.json and tuned.json); unset: the paper's values")
     p.add_argument("--pool", choices=("live", "lab", "adapt"), default="live",
                    help="participant pool of the generated trials: live (the protocol's, never used for training or "
                         "tuning), or lab / adapt to develop and tune on people the live table never sees")
     p.add_argument("--recordings", metavar="DIR", default=None,
-                   help="run on the sg-recording/1 .npz files in DIR instead of the generated live pool: each file's "
-                        "label is its gesture, its participant field its participant, one trial per file")
+                   help="run on the sg-recording/1 .npz files in DIR instead of the generated pool: each file's "
+                        "label is its gesture, its participant field its participant, one trial per file; unset: "
+                        "the generated --pool")
     p.add_argument("--rerun", metavar="OUT.rrd", default=None,
                    help="write a rerun recording: camera image, 2D skeletons, boxes + track ids, class probabilities "
-                        "and u, behaviour events, 3D skeletons and robot pose (slows the run)")
+                        "and u, behaviour events, 3D skeletons and robot pose (slows the run); unset: none")
     p.add_argument("--video", action="store_true",
                    help="write the robot camera with overlays as one MP4 per trial under <run>/video/ (slows the run)")
     p.add_argument("--out", default="runs", help="root folder of run folders (a run writes <out>/greeter-<UTC time>/)")
@@ -336,13 +342,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _policy_params(args: argparse.Namespace) -> str | None:
+    """The --policy-params file, also when given the older way (``--policy FILE``); a ProtocolError otherwise."""
+    from sg.runtime.backends import POLICIES
+
+    if args.policy in POLICIES:
+        if args.policy != "conservative":
+            raise ProtocolError(f"--policy {args.policy}: scenarios.greeter runs the conservative policy only "
+                                "(sg.hardware.deploy runs any registered one)")
+        return args.policy_params
+    if args.policy.endswith(".json") or Path(args.policy).is_file():
+        if args.policy_params:
+            raise ProtocolError(f"--policy {args.policy} and --policy-params {args.policy_params}: give the "
+                                "parameter file once, as --policy-params FILE")
+        print(f"warning: --policy FILE is the older spelling; use --policy-params {args.policy}", file=sys.stderr)
+        return args.policy
+    raise ProtocolError(f"--policy {args.policy}: not a registered policy ({', '.join(sorted(POLICIES))}); "
+                        "controller parameters go in --policy-params FILE")
+
+
 def config_from_args(args: argparse.Namespace) -> GreeterConfig:
     """GreeterConfig from parsed CLI arguments."""
+    if args.workers < 0:
+        raise ProtocolError(f"--workers must be >= 0 (0: one per CPU core), got {args.workers}")
     return GreeterConfig(participants=args.participants, trials=args.trials, gestures=tuple(args.gestures),
-                         seed=args.seed, workers=args.workers, sensing=args.sensing, checkpoint=args.checkpoint,
-                         backend=args.backend, policy=args.policy, recordings=args.recordings, pool=args.pool,
-                         rerun=args.rerun,
-                         video=args.video,
+                         seed=args.seed, workers=args.workers or os.cpu_count() or 1, sensing=args.sensing,
+                         checkpoint=args.checkpoint, backend=args.backend, policy=_policy_params(args),
+                         recordings=args.recordings, pool=args.pool, rerun=args.rerun, video=args.video,
                          out=args.out, mine=args.mine)
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from scenarios.report import RunFolder
 from scenarios.trial import ClosedLoop, ProtocolError, make_closed_loop, trial_seed
 from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.cli import make_parser
 from sg.core.io import atomic_write_json, atomic_write_text
 from sg.core.machine import describe_machine
 from sg.core.types import Command
@@ -38,6 +39,7 @@ MODULE_TITLES = {"render": "Head-camera render (sim only)", "detection": "Person
                  "tracking": "BoT-SORT tracking", "pose": "Pose estimation",
                  "recognition": "Skeleton + gesture model", "controller": "Controller"}
 GESTURE_CYCLE = ("wave", "come", "phone_call", "stop", "thumbs_up")
+HISTOGRAMS_NAME = "latency_histograms.png"   # per-module histograms in the run folder, embedded in report.md
 
 
 def scene_people(n: int, frames: int, fps: float = 30.0):
@@ -162,10 +164,8 @@ def format_table3(results: dict[int, dict], machine: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of the latency protocol."""
-    p = argparse.ArgumentParser(
-        prog="python -m scenarios.latency",
-        description="Measure per-module latency per frame of the closed loop (paper Table 3) for 1 and 3 people.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = make_parser("python -m scenarios.latency", "Measure per-module latency per frame of the closed loop (paper Table 3) for 1 and 3 people "
+                    "(the protocol: docs/protocols.md).")
     p.add_argument("--people", type=int, nargs="+", default=[1, 3], help="people counts to measure")
     p.add_argument("--frames", type=int, default=300, help="timed frames per people count (P3 asks for >= 300)")
     p.add_argument("--warmup", type=int, default=30, help="untimed frames first (allocations, first forward pass)")
@@ -175,23 +175,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as the paper's Table 3), onnx (ONNX Runtime), auto")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch threads (0: torch's default); 1 avoids oversubscription on a shared CPU")
+                   help="torch CPU threads (0: automatic, 1 when other processes already fill the cores, else all "
+                        "cores); the default 1 avoids oversubscription on a shared CPU, as the measurement is defined")
     p.add_argument("--seed", type=int, default=0, help="seed of the world")
     p.add_argument("--out", default="runs", help="root folder of run folders (writes <out>/latency-<UTC time>/)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point."""
     args = build_parser().parse_args(argv)
-    if args.frames < 1 or args.warmup < 0 or any(n < 1 for n in args.people):
-        print("error: --frames must be >= 1, --warmup >= 0 and every --people >= 1", file=sys.stderr)
+    if args.frames < 1 or args.warmup < 0 or any(n < 1 for n in args.people) or args.threads < 0:
+        print("error: --frames must be >= 1, --warmup >= 0, --threads >= 0 and every --people >= 1", file=sys.stderr)
         return 2
     import torch
     from tqdm import tqdm
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    from sg.recognition.train import auto_threads
+
+    torch.set_num_threads(args.threads or auto_threads())
     try:
         recognizer = load_recognizer(args.checkpoint, args.backend)
         loop = make_latency_loop(recognizer, args.sensing, args.seed)
@@ -201,11 +204,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     machine = (f"{describe_machine()}, torch {torch.__version__} with {torch.get_num_threads()} threads, "
                f"recognizer backend {recognizer.backend}, MuJoCo EGL")
     results: dict[int, dict] = {}
+    all_times: dict[int, dict[str, np.ndarray]] = {}
     per_frame: list[str] = ["people,frame," + ",".join(MODULES) + ",classified,tracks"]
     try:
-        for n in tqdm(args.people, desc="latency", unit="scene"):
+        for n in tqdm(args.people, desc="latency", unit="scene", disable=args.no_progress):
             times = measure(loop, n, args.frames, args.warmup, args.seed)
             results[n] = summarize_latency(times)
+            all_times[n] = times
             for k in range(times["render"].size):
                 per_frame.append(f"{n},{k}," + ",".join(f"{times[m][k] * 1000:.3f}" for m in MODULES)
                                  + f",{int(times['classified'][k])},{int(times['tracks'][k])}")
@@ -220,7 +225,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     atomic_write_json(run.config_path, config)
     atomic_write_text(run.path / "latency.csv", "\n".join(per_frame) + "\n")
     atomic_write_json(run.summary_path, {"config": config, "results": {str(n): r for n, r in results.items()}})
-    atomic_write_text(run.report_path, "# Latency per frame (P3)\n\n```\n" + table + "```\n")
+    from scenarios.plots import latency_histograms
+
+    latency_histograms(run.path / HISTOGRAMS_NAME, all_times, (*MODULES, "total_no_render", "total"),
+                       {**MODULE_TITLES, "total_no_render": "Total without render", "total": "Total with render"},
+                       title=f"{args.sensing} sensing, {args.frames} frames per scene")
+    atomic_write_text(run.report_path, "# Latency per frame (P3)\n\n```\n" + table + "```\n\n"
+                      f"![Per-module latency per frame, one colour per people count]({HISTOGRAMS_NAME})\n")
     print(table)
     print(f"run folder: {run.path}")
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import Sequence
 from scenarios.greeter import GreeterConfig, run_protocol
 from scenarios.trial import ProtocolError
 from sg.core.assets import ASSETS, DEFAULT_CHECKPOINT
+from sg.core.cli import make_parser
 from sg.core.io import atomic_write_json
 from sg.core.types import ALL_CLASSES
 from sg.runtime.backends import CheckpointMissing
@@ -124,17 +126,15 @@ def comparison_table(baseline: dict | None, now: dict) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of the regression."""
-    p = argparse.ArgumentParser(
-        prog="python -m scenarios.regression",
-        description="Run the reduced closed-loop protocol (1 live participant x 10 gestures, fixed seed) and compare "
-                    "recognition, behaviour success and safety counts against the committed baseline.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = make_parser("python -m scenarios.regression", "Run the reduced closed-loop protocol (1 live participant x 10 gestures, fixed seed) and compare "
+                    "recognition, behaviour success and safety counts against the committed baseline "
+                    "(docs/protocols.md).")
     p.add_argument("--update", action="store_true",
                    help="rewrite the baseline with this run's numbers (the only way the baseline changes); "
                         "refuses when a safety count is not 0")
     p.add_argument("--baseline", type=Path, default=BASELINE_PATH, help="baseline JSON file")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
-    p.add_argument("--workers", type=int, default=CI_PROTOCOL.workers, help="worker processes (results do not depend on it)")
+    p.add_argument("--workers", type=int, default=0, help="worker processes (0: one per CPU core); results do not depend on it")
     p.add_argument("--out", default="runs", help="root folder of run folders (writes <out>/regression-<UTC time>/)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
@@ -173,7 +173,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """CLI entry point."""
     args = build_parser().parse_args(argv)
     try:
-        config = replace(CI_PROTOCOL, checkpoint=args.checkpoint, workers=args.workers, out=args.out)
+        if args.workers < 0:
+            raise ProtocolError(f"--workers must be >= 0 (0: one per CPU core), got {args.workers}")
+        config = replace(CI_PROTOCOL, checkpoint=args.checkpoint, workers=args.workers or os.cpu_count() or 1,
+                         out=args.out)
         code, message = run_regression(config, args.baseline, update=args.update, progress=not args.no_progress)
     except (ProtocolError, CheckpointMissing, BaselineError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -2,6 +2,11 @@
 
 The paper's numbers are the real-robot reference and are only ever printed next to the
 harness's own measurements; nothing here computes a result from them.
+
+``RunFolder.finish`` also draws the run's figures (``scenarios.plots``) into the folder and embeds
+them in ``report.md``: ``confusion_recognition.png`` (gesture x recognized label),
+``confusion_behaviour.png`` (gesture x first behaviour), ``success_vs_paper.png``,
+``time_to_action.png`` and ``closest_approach.png``.
 """
 
 from __future__ import annotations
@@ -9,13 +14,17 @@ from __future__ import annotations
 import csv
 import io
 import math
+import warnings
 from datetime import datetime
 from pathlib import Path
 from typing import Sequence
 
-from scenarios.metrics import TrialRecord, summarize
+import numpy as np
+
+from scenarios.metrics import TrialRecord, expected_behavior, summarize
+from scenarios.plots import confusion_matrix, histogram, markdown_figures, success_vs_paper
 from sg.core.io import atomic_write_json, atomic_write_text, new_run_folder
-from sg.core.types import ALL_CLASSES
+from sg.core.types import ALL_CLASSES, Behavior
 
 # Paper Table 5 (live deployment on the G1, 5 participants x 10 gestures x 3 trials):
 # gesture -> (robot behaviour as the paper words it, recognition k, success k, n).
@@ -123,8 +132,9 @@ def format_table5(summary: dict, markdown: bool = False) -> str:
             + _plain_table(["Metric", "ours", "paper"], extras) + "\n")
 
 
-def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop protocol (P5)") -> str:
-    """The run's human-readable report."""
+def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop protocol (P5)",
+                    figures: Sequence[tuple[str, str]] = ()) -> str:
+    """The run's human-readable report; ``figures`` ((file name, caption), in the run folder) are embedded."""
     lines = [
         f"# {title}",
         "",
@@ -145,7 +155,66 @@ def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop 
     if "wall_time_s" in config:
         lines += [f"Wall time: {config['wall_time_s']:.1f} s with {config.get('workers', 1)} worker(s) on "
                   f"{config.get('machine', 'an unnamed machine')}.", ""]
+    if figures:
+        lines += [markdown_figures(figures)]
     return "\n".join(lines)
+
+
+NO_ACTION = "none"
+NO_WINDOW = "no window"
+
+
+def greeter_figures(folder: Path, records: Sequence[TrialRecord], summary: dict) -> list[tuple[str, str]]:
+    """Write the run's figures into ``folder``; returns (file name, caption) of each, in report order."""
+    gestures = [g for g in ALL_CLASSES if any(r.gesture == g for r in records)]
+    rec_cols = [c for c in ALL_CLASSES if c in gestures or any(r.recognized == c for r in records)]
+    rec_cols += sorted({r.recognized for r in records if r.recognized and r.recognized not in rec_cols})
+    rec_cols += [NO_WINDOW] if any(not r.recognized for r in records) else []
+    rec = np.zeros((len(gestures), len(rec_cols)), np.int64)
+    for r in records:
+        rec[gestures.index(r.gesture), rec_cols.index(r.recognized or NO_WINDOW)] += 1
+    expected = {r.gesture: expected_behavior(r.gesture, _facing(r)).value for r in records}
+    used = {r.first_action or NO_ACTION for r in records} | set(expected.values())
+    beh_cols = [b.value for b in Behavior if b is not Behavior.NONE and b.value in used]
+    beh_cols += [NO_ACTION] if NO_ACTION in used else []
+    beh = np.zeros((len(gestures), len(beh_cols)), np.int64)
+    for r in records:
+        beh[gestures.index(r.gesture), beh_cols.index(r.first_action or NO_ACTION)] += 1
+    # The expected behaviour of a face-gated gesture depends on facing; outline the facing trials' answer.
+    beh_expected = [beh_cols.index(expected_behavior(g).value) if expected_behavior(g).value in beh_cols else None
+                    for g in gestures]
+    social = summary["safety"]["social_distance_m"]
+    outcome = lambda pick: {"success": [pick(r) for r in records if r.success],  # noqa: E731
+                            "failure": [pick(r) for r in records if not r.success]}
+    figures = [
+        ("confusion_recognition.png", "Performed gesture against the recognized label (majority top-1 over the "
+                                      "stroke's windows)"),
+        ("confusion_behaviour.png", "Performed gesture against the robot's first behaviour (green: the mapped one "
+                                    "for a participant facing the robot)"),
+        ("success_vs_paper.png", "Behaviour success per gesture, ours (simulation) beside the paper's Table 5"),
+        ("time_to_action.png", "Time from the gesture's onset to the first action (negative: in the idle lead-in)"),
+        ("closest_approach.png", f"Closest true robot-person distance per trial, the {social:.1f} m social "
+                                 "distance marked"),
+    ]
+    confusion_matrix(folder / figures[0][0], rec, gestures, rec_cols, xlabel="recognized label",
+                     expected=[rec_cols.index(g) for g in gestures])
+    confusion_matrix(folder / figures[1][0], beh, gestures, beh_cols, xlabel="first behaviour",
+                     expected=beh_expected, title="trials per cell; colour: share of the row\n"
+                                                  "green: the mapped behaviour when facing the robot")
+    success_vs_paper(folder / figures[2][0],
+                     {g: (summary["per_gesture"][g]["success"], summary["per_gesture"][g]["n"]) for g in gestures},
+                     {g: (PAPER_TABLE5[g][2], PAPER_TABLE5[g][3]) for g in gestures if g in PAPER_TABLE5})
+    histogram(folder / figures[3][0], outcome(lambda r: r.time_to_action_s), xlabel="time to action (s)",
+              title="time to action (trials with an action)", marks=[(0.0, "gesture onset")])
+    histogram(folder / figures[4][0], {"approached": [r.min_distance_m for r in records if r.approached],
+                                       "no approach": [r.min_distance_m for r in records if not r.approached]},
+              xlabel="closest approach (m, true positions)", title="closest robot-person distance per trial",
+              marks=[(social, f"social distance {social:.1f} m")], colors=("tab:blue", "0.6"))
+    return figures
+
+
+def _facing(r: TrialRecord) -> bool:
+    return abs(math.remainder(r.facing, 2 * math.pi)) < math.pi / 2
 
 
 class RunFolder:
@@ -179,9 +248,15 @@ class RunFolder:
         atomic_write_text(self.trials_path, trials_csv(records))
 
     def finish(self, records: Sequence[TrialRecord], config: dict, title: str = "Live closed-loop protocol (P5)") -> dict:
-        """Write the CSV, summary JSON and Markdown report; return the summary."""
+        """Write the CSV, summary JSON, the figures and the Markdown report that embeds them; return the summary."""
         summary = summarize(records)
         self.write_trials(records)
         atomic_write_json(self.summary_path, {"config": config, **summary})
-        atomic_write_text(self.report_path, report_markdown(summary, config, title))
+        note = ""
+        try:
+            figures = greeter_figures(self.path, records, summary)
+        except Exception as e:   # a figure must not cost the report of a long run
+            warnings.warn(f"{self.path}: figures not drawn: {e!r}", RuntimeWarning, stacklevel=2)
+            figures, note = [], f"Figures not drawn: `{e!r}`.\n"
+        atomic_write_text(self.report_path, report_markdown(summary, config, title, figures) + note)
         return summary

@@ -7,7 +7,8 @@ mode). The search is seeded random sampling followed by local perturbation of th
 candidates. It reports the behaviour-success / safety front (candidates no other beats on
 success, safety violations and acted precision) and saves the best safe candidate, the one with
 the highest behaviour success among those with no safety violation, as a ConservativeParams
-JSON that ``python -m scenarios.greeter --policy FILE`` runs on the live pool.
+JSON that ``python -m scenarios.greeter --policy-params FILE`` runs on the live pool. It never replaces
+an existing file unless asked (``--force``): by default it writes ``tuned.json`` in its run folder.
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from sg.control.conservative import ConservativeParams
+from sg.core.cli import make_parser
 from sg.core.io import atomic_write_text
 from sg.core.types import ALL_CLASSES
 
 PAPER_FACE = (0.6, 0.4)
+FRONT_PNG = "front.png"   # success vs safety violations of every candidate (scenarios.plots), embedded in report.md
 
 
 class TuneError(ValueError):
@@ -250,6 +253,7 @@ def report_markdown(candidates: list[Candidate], best: Candidate, evaluator: Eva
         f"{len(candidates)} candidates over {evaluator.trials} recorded trials of pools {', '.join(pools)} "
         f"in {wall_s:.1f} s (seed {config.seed}, face hysteresis searched: {config.search_face}).", "",
         "## Behaviour-success / safety front", "",
+        f"![Behaviour success against safety violations of every candidate, the front highlighted]({FRONT_PNG})", "",
         "| candidate | behaviour success | acted precision | safety violations | reward/trial |",
         "|---|---|---|---|---|",
     ]
@@ -278,7 +282,7 @@ def report_markdown(candidates: list[Candidate], best: Candidate, evaluator: Eva
 
 
 def write_run(run_dir: Path, candidates: list[Candidate], best: Candidate, markdown: str, config: TuneConfig) -> None:
-    """candidates.csv, front.csv, summary.json and report.md in ``run_dir``."""
+    """candidates.csv, front.csv, summary.json, front.png and report.md in ``run_dir``."""
     for name, rows in (("candidates.csv", candidates), ("front.csv", pareto_front(candidates))):
         fields = list(rows[0].row())
         lines = [",".join(fields)]
@@ -290,6 +294,12 @@ def write_run(run_dir: Path, candidates: list[Candidate], best: Candidate, markd
                "paper": candidates[0].row() | {"per_pool": candidates[0].per_pool},
                "best": best.row() | {"per_pool": best.per_pool, "params": best.params.to_dict()}}
     atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    from scenarios.plots import tuning_front
+
+    pos = {c.index: k for k, c in enumerate(candidates)}
+    tuning_front(run_dir / FRONT_PNG, [c.success for c in candidates], [c.violations for c in candidates],
+                 [pos[c.index] for c in pareto_front(candidates)],
+                 best=pos.get(best.index) if best.violations == 0 else None, paper=pos.get(0))
     atomic_write_text(run_dir / "report.md", markdown)
 
 
@@ -300,28 +310,30 @@ def _csv_cell(value) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI."""
-    p = argparse.ArgumentParser(
-        prog="python -m scenarios.tune",
-        description="Search the conservative greeter controller's parameters (threshold, per-class thresholds, "
+    p = make_parser("python -m scenarios.tune", "Search the conservative greeter controller's parameters (threshold, per-class thresholds, "
                     "cooldown, temporal smoothing, stop memory; optionally face hysteresis) on the fast mode of "
                     "SocioGesture/GreeterParams-v0 over recorded perception traces, report the behaviour-success / "
-                    "safety front, and save the best safe parameters for `python -m scenarios.greeter --policy FILE`.")
+                    "safety front, and save the best safe parameters for "
+                    "`python -m scenarios.greeter --policy-params FILE` (docs/protocols.md).")
     p.add_argument("--traces", nargs="+", default=["data/traces/lab.npz", "data/traces/adapt.npz"], metavar="NPZ",
-                   help="sg-traces/2 files, one per pool (record with `python -m scenarios.env.traces`); "
-                        "default: data/traces/lab.npz data/traces/adapt.npz")
-    p.add_argument("--out", default="policies/params/tuned.json",
-                   help="where to save the best safe ConservativeParams JSON (default policies/params/tuned.json)")
+                   help="sg-traces/2 files, one per pool (record with `python -m scenarios.env.traces`)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="where to save the best safe ConservativeParams JSON, e.g. policies/params/tuned.json "
+                        "(an existing file only with --force); unset: tuned.json in the run folder")
+    p.add_argument("--force", action="store_true", help="let --out replace an existing file (a committed one too)")
     p.add_argument("--run-dir", default=None,
-                   help="folder for candidates.csv, front.csv, summary.json, report.md (default runs/tune-<timestamp>)")
-    p.add_argument("--budget", type=int, default=TuneConfig.budget, help="candidates to evaluate (default 200)")
+                   help="folder for candidates.csv, front.csv, summary.json, front.png, report.md "
+                        "(unset: runs/tune-<timestamp>)")
+    p.add_argument("--budget", type=int, default=TuneConfig.budget, help="candidates to evaluate")
     p.add_argument("--explore", type=float, default=TuneConfig.explore,
-                   help="fraction of the budget sampled at random before refining the best (default 0.5)")
+                   help="fraction of the budget sampled at random before refining the best")
     p.add_argument("--seed", type=int, default=0, help="search seed; same seed and traces, same result")
     p.add_argument("--search-face", action="store_true",
                    help="also search the face-presence hysteresis (reported only: the policy file cannot hold it)")
     p.add_argument("--allow-live", action="store_true",
                    help="accept traces of the live pool (then the live protocol no longer judges unseen participants)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", dest="no_progress", action="store_true", help=argparse.SUPPRESS)  # the older spelling
     return p
 
 
@@ -350,7 +362,11 @@ def _check_traces(paths: list[str], allow_live: bool) -> dict[str, Path]:
 def main(argv=None) -> int:
     """Run the search and write the parameter file and the report."""
     args = build_parser().parse_args(argv)
+    run_dir = Path(args.run_dir or f"runs/tune-{time.strftime('%Y%m%d-%H%M%S')}")
+    out = Path(args.out) if args.out else run_dir / "tuned.json"
     try:
+        if out.exists() and not args.force:
+            raise TuneError(f"--out {out} exists; pass --force to replace it (or choose another --out)")
         config = TuneConfig(budget=args.budget, explore=args.explore, seed=args.seed, search_face=args.search_face)
         traces = _check_traces(args.traces, args.allow_live)
         evaluator = Evaluator(traces)
@@ -359,12 +375,11 @@ def main(argv=None) -> int:
         return 2
     started = time.time()
     try:
-        candidates = search(evaluator, config, progress=not args.quiet)
+        candidates = search(evaluator, config, progress=not args.no_progress)
     finally:
         evaluator.close()
     wall = time.time() - started
     best = best_safe(candidates)
-    run_dir = Path(args.run_dir or f"runs/tune-{time.strftime('%Y%m%d-%H%M%S')}")
     markdown = report_markdown(candidates, best or candidates[0], evaluator, wall, config)
     write_run(run_dir, candidates, best or candidates[0], markdown, config)
     print(markdown)
@@ -373,8 +388,8 @@ def main(argv=None) -> int:
         print(f"no candidate ran without a safety violation; nothing saved (raise --budget); report in {run_dir}; "
               f"{rate}", file=sys.stderr)
         return 1
-    best.params.save(args.out)
-    print(f"saved {args.out} (candidate {best.index}); report in {run_dir}; {rate}")
+    best.params.save(out)
+    print(f"saved {out} (candidate {best.index}); report in {run_dir}; {rate}")
     return 0
 
 

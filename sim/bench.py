@@ -71,19 +71,29 @@ def summarize(times: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
             for p, v in times.items()}
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command-line entry point."""
-    p = argparse.ArgumentParser(prog="python -m sim.bench", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--people", type=int, nargs="+", default=[1, 3], help="people in view for each run (default 1 3)")
-    p.add_argument("--frames", type=int, default=150, help="frames timed per run (default 150)")
-    p.add_argument("--width", type=int, default=640, help="head-camera width in pixels (default 640)")
-    p.add_argument("--height", type=int, default=480, help="head-camera height in pixels (default 480)")
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sim.bench`` argument parser."""
+    p = argparse.ArgumentParser(prog="python -m sim.bench", formatter_class=_HelpFormatter,
+                                description=__doc__ + "\nThe world and its sensors: docs/architecture.md.\n")
+    p.add_argument("--people", type=int, nargs="+", default=[1, 3], help="people in view for each run")
+    p.add_argument("--frames", type=int, default=150, help="frames timed per run")
+    p.add_argument("--width", type=int, default=640, help="head-camera width in pixels")
+    p.add_argument("--height", type=int, default=480, help="head-camera height in pixels")
     p.add_argument("--variant", default="indoor", choices=("indoor", "outdoor"), help="scene variant")
     p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"), help="sensor mode")
     p.add_argument("--depth", action="store_true", help="also render the depth image every frame")
     p.add_argument("--no-physics", action="store_true", help="pose the robot kinematically (no MuJoCo stepping)")
-    p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here")
+    p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here; unset: print only")
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    p = build_parser()
     args = p.parse_args(argv)
     if args.frames < 1 or min(args.people) < 1:
         p.error("--frames and --people must be >= 1")

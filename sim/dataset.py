@@ -47,6 +47,7 @@ import numpy as np
 os.environ.setdefault("LP_NUM_THREADS", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from sg.core.cli import NameList
 from sg.core.skeleton import LAYOUTS, split_wholebody  # noqa: E402
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
 from sg.recognition.windows import WindowDataset, slice_windows  # noqa: E402
@@ -345,34 +346,63 @@ def build(tasks: list[Task], classes: tuple[str, ...], cfg: DatasetConfig = Data
     )
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command-line entry point."""
-    p = argparse.ArgumentParser(prog="python -m sim.dataset", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sim.dataset`` argument parser."""
+    p = argparse.ArgumentParser(prog="python -m sim.dataset", formatter_class=_HelpFormatter,
+                                description=__doc__ + "\nThe sg-windows/1 format: docs/architecture.md; the pools: "
+                                            "docs/protocols.md.\n")
     p.add_argument("--pool", default="lab", choices=("lab", "adapt", "live"), help="participant pool to perform")
-    p.add_argument("--out", type=Path, required=True, help="output .npz (sg-windows/1), written atomically")
-    p.add_argument("--classes", default="all", choices=("all", "original"),
-                   help="gestures to perform: all 10, or the original 7 (default: all)")
-    p.add_argument("--takes", type=int, default=12,
-                   help="takes per participant and gesture (default 12)")
-    p.add_argument("--participants", type=int, default=None, help="use only the first N participants of the pool")
+    p.add_argument("--out", type=Path, required=True, default=argparse.SUPPRESS,
+                   help="output .npz (sg-windows/1), written atomically")
+    p.add_argument("--classes", nargs="+", action=NameList, default=["all"], metavar="NAME",
+                   help="gestures to perform, space- or comma-separated, or a count N for the first N of the "
+                        "vocabulary; 'all' is all 10, 'original' the original 7")
+    p.add_argument("--takes", type=int, default=12, help="takes per participant and gesture")
+    p.add_argument("--participants", type=int, default=None,
+                   help="use only the first N participants of the pool; unset: all of them")
     p.add_argument("--recordings", type=Path, default=None,
-                   help="instead of generating, replay every sg-recording/1 .npz under this folder")
+                   help="instead of generating, replay every sg-recording/1 .npz under this folder; unset: generate")
     p.add_argument("--seed", type=int, default=0, help="placement and sensor-noise seed (same seed, same file)")
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes (0: one per CPU core); the output does not depend on it")
     p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"),
                    help="rendered: RTMW-like noise and occlusion; ground-truth: exact keypoints, full confidence")
     p.add_argument("--layout", default="hri53", choices=sorted(LAYOUTS), help="skeleton layout of the windows")
     p.add_argument("--idle-per-take", type=int, default=DatasetConfig.idle_per_take,
-                   help="windows wholly outside a gesture take's span kept as idle (default 1; transitions are "
-                        "always kept)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+                   help="windows wholly outside a gesture take's span kept as idle (transitions are always kept)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _classes(names: list[str]) -> tuple[str, ...]:
+    """The --classes list: 'all', 'original', a count N, or class names (kept in vocabulary order)."""
+    if names in (["all"], ["original"]):
+        return ALL_CLASSES if names == ["all"] else ORIGINAL_CLASSES
+    if len(names) == 1 and names[0].isdigit():
+        return ALL_CLASSES[:int(names[0])]
+    return tuple(c for c in ALL_CLASSES if c in names) + tuple(n for n in names if n not in ALL_CLASSES)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command-line entry point."""
+    p = build_parser()
     args = p.parse_args(argv)
     if args.takes < 1:
         p.error("--takes must be >= 1")
     if args.idle_per_take < 0:
         p.error("--idle-per-take must be >= 0")
-    classes = ALL_CLASSES if args.classes == "all" else ORIGINAL_CLASSES
+    if args.workers < 0:
+        p.error("--workers must be >= 0 (0: one per CPU core)")
+    classes = _classes(args.classes)
+    unknown = [c for c in classes if c not in ALL_CLASSES]
+    if unknown or not classes:
+        p.error(f"--classes: unknown {unknown or 'empty list'}; known: {', '.join(ALL_CLASSES)} (or all, original, N)")
+    if "idle" not in classes:
+        p.error("--classes must include idle: windows outside a gesture are labelled idle")
     cfg = DatasetConfig(sensing=args.sensing, layout=args.layout, idle_per_take=args.idle_per_take)
     if args.recordings is not None:
         files = sorted(args.recordings.rglob("*.npz"))
@@ -383,7 +413,8 @@ def main(argv: list[str] | None = None) -> None:
     else:
         tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants)
     meta = dict(pool=args.pool, seed=args.seed, takes=args.takes, sensing=args.sensing, command=" ".join(sys.argv))
-    ds = build(tasks, classes, cfg, workers=max(1, args.workers), progress=not args.no_progress, meta=meta)
+    ds = build(tasks, classes, cfg, workers=args.workers or os.cpu_count() or 1, progress=not args.no_progress,
+               meta=meta)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     ds.save(args.out)
     print(f"wrote {args.out}: {len(ds.label)} windows from {len(tasks)} recordings in "

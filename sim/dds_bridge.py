@@ -20,21 +20,31 @@ message, as on the robot. CRC fields are not checked.
 publishes the robot state, then runs the backend's control step over DDS). ``python -m
 sim.dds_bridge`` serves a world to another process (e.g. an SDK example pointed at domain 1,
 interface lo).
+
+Faults on the wire (``LinkFaults``: latency, loss) can be injected on the ``sport`` service's
+SetVelocity path (Move and StopMove), to check that the simulated G1 stops by its Move lease
+whatever reaches it; ``DdsBridge.serve`` runs the world on the wall clock, as the robot's own
+services do, for a robot-side program in another thread or process.
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
+import itertools
 import json
+import logging
 import math
+import random
 import sys
 import threading
 import time
-from dataclasses import dataclass
-from typing import Sequence
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
 
 import numpy as np
 
+from sg.core.cli import make_parser
 from sg.core.types import Command, RobotState
 from sg.hardware.g1 import G1Robot, G1RobotConfig
 from sg.hardware.g1_link import (
@@ -58,14 +68,82 @@ from sim.g1 import PELVIS
 from sim.robot import RPC_NOT_IMPLEMENTED, SimLink
 
 LOWCMD_TOPIC = "rt/lowcmd"
+LOST_ON_THE_WIRE = -1    # internal status of a request the wire lost: no reply goes out, the caller times out
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LinkFaults:
+    """Faults of the DDS wire on the sport service's SetVelocity (Move and StopMove), played by the bridge.
+
+    ``latency_s`` (wall clock): each request reaches the simulated G1's locomotion service that long
+    after it arrived, and its reply leaves that long later again, so a synchronous caller waits
+    2 x ``latency_s`` per call (or its RPC timeout, code 3104, while the command still lands).
+    Requests keep their order and the bridge's request thread is never held. ``loss``: the fraction
+    of requests lost on the way in, drawn from ``seed``: never applied, never answered (the caller's
+    RPC times out, as on a lossy link). The other RPCs and topics are not faulted.
+    """
+
+    latency_s: float = 0.0
+    loss: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"LinkFaults.latency_s must be a finite number >= 0, got {self.latency_s!r}")
+        if not (0.0 <= self.loss <= 1.0):
+            raise ValueError(f"LinkFaults.loss must be in [0, 1], got {self.loss!r}")
 
 
 @dataclass(frozen=True)
 class DdsBridgeConfig:
-    """Where the bridge talks."""
+    """Where the bridge talks, and the faults it plays on the wire (none by default)."""
 
     domain_id: int = 1               # unitree_mujoco's simulation domain (the robot uses 0)
     interface: str = "lo"
+    faults: LinkFaults = field(default_factory=LinkFaults)
+
+
+class _Wire:
+    """The wire's delay: runs callbacks at their due wall-clock times, in order, on one thread of its own."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._due: list = []
+        self._seq = itertools.count()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    def after(self, delay_s: float, fn: Callable[[], None]) -> None:
+        with self._cond:
+            if self._closed:
+                return
+            heapq.heappush(self._due, (time.monotonic() + delay_s, next(self._seq), fn))
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="DdsBridge.wire", daemon=True)
+                self._thread.start()
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._closed and (not self._due or self._due[0][0] > time.monotonic()):
+                    self._cond.wait(self._due[0][0] - time.monotonic() if self._due else None)
+                if self._closed:
+                    return
+                _, _, fn = heapq.heappop(self._due)
+            try:
+                fn()
+            except Exception as exc:  # a delayed delivery must never kill the wire
+                log.error("DDS bridge: delayed delivery failed: %s", exc)
+
+    def close(self) -> None:
+        """Drop whatever is still on the wire."""
+        with self._cond:
+            self._closed = True
+            self._due.clear()
+            self._cond.notify()
 
 
 _rpc_lock = threading.Lock()
@@ -96,6 +174,18 @@ def _serve_rpc(server_cls, bridge: "DdsBridge") -> None:
             self._RegistHandler(API_SET_VELOCITY, route("_on_set_velocity"), False)
             self._RegistHandler(API_SET_TASK, route("_on_set_task"), False)
 
+        def _SendResponse(self, response):
+            # The request thread answers right after the handler; the wire's faults apply to the reply here.
+            if response.header.status.code == LOST_ON_THE_WIRE:
+                return
+            with _rpc_lock:
+                target = _active_bridge
+            delay = target._take_reply_delay() if target is not None else 0.0
+            if delay > 0:
+                target._wire.after(delay, lambda: server_cls._SendResponse(self, response))
+            else:
+                server_cls._SendResponse(self, response)
+
     class _Arm(server_cls):
         def Init(self):
             self._SetApiVersion(ARM_API_VERSION)
@@ -124,6 +214,9 @@ class DdsBridge:
 
         self.world, self.link, self.config = world, link, config
         self._closed = False
+        self._wire = _Wire()
+        self._reply_delay = 0.0                 # set by a delayed request, taken by its reply (one request thread)
+        self.set_faults(config.faults)
         self._new_lowstate, self._new_sportstate = unitree_hg_msg_dds__LowState_, unitree_go_msg_dds__SportModeState_
         m = world.model
         self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in JOINT_NAMES])
@@ -140,11 +233,32 @@ class DdsBridge:
         self._subs[0].Init(self._on_lowcmd, 10)
         self._subs[1].Init(self._on_arm_sdk, 10)
 
+    # --- faults on the wire ------------------------------------------------------------------
+    def set_faults(self, faults: LinkFaults) -> None:
+        """Play these faults on SetVelocity from now on (``LinkFaults()``: a clean wire); ``lost`` starts empty."""
+        self.faults = faults
+        self._loss_rng = random.Random(faults.seed)
+        self.lost: list[tuple[float, tuple]] = []   # (link time, (vx, vy, vyaw, duration)) of requests the wire lost
+
+    def _take_reply_delay(self) -> float:
+        delay, self._reply_delay = self._reply_delay, 0.0
+        return delay
+
     # --- RPC handlers: (code, data) -----------------------------------------------------------
     def _on_set_velocity(self, parameter: str):
         p = json.loads(parameter)
         vx, vy, vyaw = (float(v) for v in p["velocity"])
-        return self.link.move(vx, vy, vyaw, float(p.get("duration", 1.0))), ""
+        duration = float(p.get("duration", 1.0))
+        faults = self.faults
+        if faults.loss and self._loss_rng.random() < faults.loss:
+            self.lost.append((self.link.t, (vx, vy, vyaw, duration)))
+            return LOST_ON_THE_WIRE, ""
+        if faults.latency_s > 0:
+            # SimLink.move always answers 0, so the reply can be made now and held back on the wire.
+            self._wire.after(faults.latency_s, lambda: self.link.move(vx, vy, vyaw, duration))
+            self._reply_delay = 2 * faults.latency_s
+            return 0, ""
+        return self.link.move(vx, vy, vyaw, duration), ""
 
     def _on_set_task(self, parameter: str):
         return self.link.set_task(int(json.loads(parameter)["data"])), ""
@@ -189,8 +303,30 @@ class DdsBridge:
         sport.imu_state.rpy = [0.0, 0.0, yaw]
         self._sport_pub.Write(sport)
 
+    def serve(self, seconds: float = math.inf, realtime: bool = True, stop: threading.Event | None = None,
+              on_step: Callable[[], None] | None = None) -> None:
+        """Publish the state and step the world until ``seconds`` of world time or until ``stop`` is set.
+
+        With ``realtime`` the world keeps pace with the wall clock, as the robot's own services do
+        (a late step is caught up, not skipped): Move leases then lapse on time whatever the caller
+        does. ``on_step`` runs after every step (e.g. to record the base's speed).
+        """
+        start_wall, start_t = time.monotonic(), float(self.world.t)
+        while self.world.t < seconds and not (stop is not None and stop.is_set()):
+            self.publish()
+            self.world.step()
+            if on_step is not None:
+                on_step()
+            if realtime:
+                ahead = (float(self.world.t) - start_t) - (time.monotonic() - start_wall)
+                if ahead > 0:
+                    if stop is not None:
+                        stop.wait(ahead)
+                    else:
+                        time.sleep(ahead)
+
     def close(self) -> None:
-        """Stop answering RPC, subscribing and publishing (safe to call twice)."""
+        """Stop answering RPC, subscribing and publishing (safe to call twice); what is on the wire is lost."""
         global _active_bridge
         if self._closed:
             return
@@ -198,6 +334,7 @@ class DdsBridge:
         with _rpc_lock:
             if _active_bridge is self:
                 _active_bridge = None
+        self._wire.close()
         for sub in self._subs:
             sub.Close()
         self._lowstate_pub.Close()
@@ -263,12 +400,10 @@ def attach_dds_robot(world, config: DdsBridgeConfig = DdsBridgeConfig()) -> DdsG
 
 def build_parser() -> argparse.ArgumentParser:
     """CLI of the standalone bridge."""
-    p = argparse.ArgumentParser(
-        prog="python -m sim.dds_bridge",
-        description="Serve the simulated G1 over DDS like the real robot: rt/lowstate and rt/sportmodestate out, "
-                    "rt/lowcmd and rt/arm_sdk in, and the sport (LocoClient) and arm (G1ArmActionClient) RPC "
-                    "services, so SDK programs initialised with ChannelFactoryInitialize(DOMAIN, INTERFACE) drive it.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = make_parser("python -m sim.dds_bridge", f"Serve the simulated G1 over DDS like the real robot: rt/lowstate and {SPORTSTATE_TOPIC} "
+                    "(odometry) out, rt/lowcmd and rt/arm_sdk in, and the sport (LocoClient) and arm "
+                    "(G1ArmActionClient) RPC services, so SDK programs initialised with "
+                    "ChannelFactoryInitialize(DOMAIN, INTERFACE) drive it (docs/hardware.md, \"unitree_sdk2 and DDS\").")
     p.add_argument("--domain", type=int, default=1, help="DDS domain id (the real robot uses 0; keep the sim apart)")
     p.add_argument("--interface", default="lo", help="network interface for DDS (loopback keeps it on this machine)")
     p.add_argument("--seconds", type=float, default=60.0, help="how long to run, in simulated seconds")
@@ -288,14 +423,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ImportError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        start = time.monotonic()
         print(f"serving the simulated G1 on DDS domain {args.domain}, interface {args.interface} (Ctrl-C stops)")
         try:
-            while world.t < args.seconds:
-                bridge.publish()
-                world.step()
-                if args.realtime:
-                    time.sleep(max(0.0, world.t - (time.monotonic() - start)))
+            bridge.serve(args.seconds, args.realtime)
         except KeyboardInterrupt:
             pass
         finally:

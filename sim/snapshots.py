@@ -9,7 +9,6 @@ and keypoints drawn by confidence) and ``third_person.png``.
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sg.core import skeleton as sk  # noqa: E402
+from sg.core.cli import make_parser
 from sg.core.types import Track  # noqa: E402
 from sim.camera import make_renderer  # noqa: E402
 from sim.g1 import menagerie_g1_xml  # noqa: E402
@@ -119,8 +119,7 @@ def third_person(out: Path, world: World, width: int = 960, height: int = 540) -
 
 def main(argv: list[str] | None = None) -> None:
     """Command-line entry point."""
-    p = argparse.ArgumentParser(prog="python -m sim.snapshots", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = make_parser("python -m sim.snapshots", __doc__.strip().split("\n\n")[0] + " The world: docs/architecture.md.")
     p.add_argument("--out", type=Path, default=Path("docs/images"), help="folder for the PNG files")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed of the overlay image")
     args = p.parse_args(argv)

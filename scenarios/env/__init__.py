@@ -1,7 +1,10 @@
 """Gymnasium environments for greeter behaviour tuning: ``SocioGesture/Greeter-v0`` and ``SocioGesture/GreeterParams-v0``.
 
-``gym.make("scenarios.env:SocioGesture/Greeter-v0", traces="data/traces/lab.npz")`` imports this
-module and makes the environment (fast mode); ``mode="full"`` runs the MuJoCo world instead.
+``gym.make("scenarios.env:SocioGesture/Greeter-v0")`` imports this module and makes the environment in
+fast mode on the small shipped trace set (``assets/traces/lab01.npz``); ``traces="data/traces/lab.npz"``
+replays your own recording (``python -m scenarios.env.traces``), and ``mode="full"`` runs the MuJoCo
+world instead. Importing ``scenarios`` registers the ids too, so ``gym.make("SocioGesture/Greeter-v0")``
+works after ``import scenarios``.
 """
 
 import gymnasium as gym

@@ -5,8 +5,10 @@ front of the robot idles, performs one gesture, and the trial ends once the robo
 and finished, or a timeout passes) drawn with ``np_random`` from the backend's pool, or chosen
 with ``reset(options={"trials": [i, ...]})``. Two speeds:
 
-- ``mode="fast"`` replays perception traces recorded from full-mode runs (``traces=PATH`` of
-  ``python -m scenarios.env.traces``) to the G1 backend over the simulated link;
+- ``mode="fast"`` (the default) replays perception traces recorded from full-mode runs (``traces=PATH`` of
+  ``python -m scenarios.env.traces``) to the G1 backend over the simulated link; without ``traces`` it
+  replays the small shipped set ``sg.core.assets.DEFAULT_TRACES`` (``assets/traces/lab01.npz``: one
+  lab-pool participant, one take of each gesture), so ``gym.make(id)`` works as it is;
 - ``mode="full"`` runs the MuJoCo world and the rendered perception stack (``full=FullModeConfig``).
 
 Both run the robot's loop, ``sg.runtime.loop.GreeterLoop``, one pass per camera frame, as the robot does.
@@ -55,9 +57,10 @@ def _plain(value):
 
 def _make_backend(mode: str, traces, full, recognizer):
     if mode == "fast":
-        if traces is None:
-            raise ValueError("mode='fast' needs traces=PATH (record them with "
-                             "`python -m scenarios.env.traces --pool lab --out data/traces/lab.npz`)")
+        if traces is None:  # the shipped set (assets/traces/README.md says how it was recorded)
+            from sg.core.assets import DEFAULT_TRACES
+
+            traces = DEFAULT_TRACES
         trace_set = traces if isinstance(traces, TraceSet) else TraceSet.load(Path(traces))
         return TraceReplay(trace_set)
     if mode == "full":

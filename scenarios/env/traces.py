@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.cli import NameList, make_parser
 from sg.core.io import atomic_output
 
 FORMAT = "sg-traces/2"
@@ -101,20 +102,34 @@ class TraceSet:
             raise TraceError(f"{path}: no such trace file (record one with "
                              f"`python -m scenarios.env.traces --pool lab --out {path}`)")
         try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
+            z = np.load(path, allow_pickle=False)
         except Exception as exc:  # a truncated or foreign file: name it instead of a zip trace
-            raise TraceError(f"{path}: not a readable .npz trace file ({exc})") from exc
-        for key in ("format", "classes", "fps", "pool", "image_size", "meta"):
-            if key not in data:
-                raise TraceError(f"{path}: missing field {key!r}")
+            raise TraceError(f"{path}: not a readable .npz trace file ({exc})") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise TraceError(f"{path}: not a readable .npz trace file (it holds a single .npy array)")
+        scalars = ("format", "classes", "fps", "pool", "image_size", "meta")
+        with z:
+            for key in scalars:
+                if key not in z.files:
+                    raise TraceError(f"{path}: missing field {key!r}")
+            known = set(scalars) | {f"frame_{k}" for k in FRAME_FIELDS} | {f"trial_{k}" for k in TRIAL_FIELDS}
+            data = {k: _member(z, k, path) for k in z.files if k in known}
         if str(data["format"]) != FORMAT:
             raise TraceError(f"{path}: field 'format' is {str(data['format'])!r}, expected {FORMAT!r} "
                              f"(record it again with `python -m scenarios.env.traces --out {path}`)")
+        for key, ndim, kinds, what in (("classes", 1, "U", "a list of class names"), ("fps", 0, "fiu", "a number"),
+                                       ("pool", 0, "U", "a string"), ("meta", 0, "U", "a JSON string"),
+                                       ("image_size", 1, "iu", "(width, height) integers")):
+            a = data[key]
+            if a.ndim != ndim or a.dtype.kind not in kinds or (key == "image_size" and a.shape != (2,)):
+                raise TraceError(f"{path}: field {key!r} must be {what}, got dtype {a.dtype} shape {a.shape}")
         try:
             meta = json.loads(str(data["meta"]))
-        except json.JSONDecodeError as exc:
-            raise TraceError(f"{path}: field 'meta' is not JSON ({exc})") from exc
+        except (ValueError, RecursionError) as exc:  # bad JSON, integers of over 4300 digits, absurd nesting
+            reason = exc if isinstance(exc, ValueError) else "nested too deeply"
+            raise TraceError(f"{path}: field 'meta' is not JSON ({reason})") from None
+        if not isinstance(meta, dict):
+            raise TraceError(f"{path}: field 'meta' must be a JSON object, got {type(meta).__name__}")
         traces = cls(
             classes=tuple(str(c) for c in data["classes"].tolist()),
             fps=float(data["fps"]),
@@ -126,6 +141,26 @@ class TraceSet:
         )
         validate(traces, source=str(path))
         return traces
+
+
+def _member(z: np.lib.npyio.NpzFile, name: str, path: Path) -> np.ndarray:
+    """One array of a trace file; a member numpy cannot read as a plain array is an error of that field."""
+    try:
+        value = z[name]
+    except Exception as exc:  # object arrays (they need pickle), truncated or corrupt members, impossible shapes
+        raise TraceError(f"{path}: field {name!r} cannot be read ({exc})") from None
+    if not isinstance(value, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
+        raise TraceError(f"{path}: field {name!r} is not a .npy array")
+    return value
+
+
+def _positive_number(value) -> bool:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value) and value > 0
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 # name -> (dtype kind, trailing shape; "K" = number of classes)
@@ -160,7 +195,7 @@ def validate(traces: TraceSet, source: str = "<traces>") -> None:
             a = arrays[name]
             want = tuple(k if d == "K" else d for d in tail)
             ok_kind = a.dtype.kind == kind or (kind == "i" and a.dtype.kind == "u")
-            if not ok_kind or a.shape[1:] != want:
+            if not ok_kind or a.ndim != 1 + len(want) or a.shape[1:] != want:
                 raise TraceError(f"{source}: field '{group}_{name}' has dtype {a.dtype} shape {a.shape}, "
                                  f"expected kind {kind!r} and shape (n, {', '.join(map(str, want))})")
             if length is None:
@@ -174,13 +209,21 @@ def validate(traces: TraceSet, source: str = "<traces>") -> None:
             raise TraceError(f"{source}: field 'frame_{name}' must hold finite values in [0, 1]")
     if not np.all(np.isfinite(f["true_distance"])) or f["true_distance"].min(initial=1) < 0:
         raise TraceError(f"{source}: field 'frame_true_distance' must be finite and >= 0")
+    timed = (("frame", f, ("t",)), ("trial", tr, ("facing", "distance0", "stroke", "onset", "end", "duration")))
+    for group, arrays, names in timed:
+        for name in names:
+            if not np.all(np.isfinite(arrays[name])):
+                raise TraceError(f"{source}: field '{group}_{name}' must hold finite values")
     n_frames = f["t"].shape[0]
-    ends = tr["start"] + tr["length"]
-    if tr["start"].shape[0] == 0:
+    # int64 bookkeeping (a uint64 column would turn the sums into floats); negative starts catch wrapped sums
+    start, length = tr["start"].astype(np.int64), tr["length"].astype(np.int64)
+    ends = start + length
+    if start.shape[0] == 0:
         raise TraceError(f"{source}: the file holds no trials")
-    if np.any(tr["length"] < 1) or tr["start"][0] != 0 or np.any(tr["start"][1:] != ends[:-1]) or ends[-1] != n_frames:
+    if (np.any(length < 1) or np.any(start < 0) or start[0] != 0 or np.any(start[1:] != ends[:-1])
+            or ends[-1] != n_frames):
         raise TraceError(f"{source}: fields 'trial_start'/'trial_length' do not tile the {n_frames} frames")
-    expected_trial = np.repeat(np.arange(tr["start"].shape[0]), tr["length"])
+    expected_trial = np.repeat(np.arange(start.shape[0]), length)
     if not np.array_equal(f["trial"], expected_trial):
         raise TraceError(f"{source}: field 'frame_trial' disagrees with 'trial_start'/'trial_length'")
     unknown = sorted(set(tr["gesture"].tolist()) - set(traces.classes))
@@ -188,8 +231,10 @@ def validate(traces: TraceSet, source: str = "<traces>") -> None:
         raise TraceError(f"{source}: field 'trial_gesture' holds classes {unknown} not in 'classes'")
     for name in META_FIELDS:
         value = traces.meta.get(name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        if not _positive_number(value):
             raise TraceError(f"{source}: field 'meta.{name}' must be a positive number, got {value!r}")
+    if len(traces.image_size) != 2 or min(traces.image_size) <= 0:
+        raise TraceError(f"{source}: field 'image_size' must be a positive (width, height), got {traces.image_size}")
 
 
 class TraceBuilder:
@@ -432,24 +477,29 @@ def build_parser() -> argparse.ArgumentParser:
     """The CLI of ``python -m scenarios.env.traces``."""
     from sg.core.types import ALL_CLASSES
 
-    p = argparse.ArgumentParser(
-        prog="python -m scenarios.env.traces",
-        description="Record perception traces for the fast mode of SocioGesture/Greeter-v0: every trial of a "
+    p = make_parser("python -m scenarios.env.traces", "Record perception traces for the fast mode of SocioGesture/Greeter-v0: every trial of a "
                     "participant pool (participants x gestures x takes, placed as scenarios.greeter places them) "
                     "runs in the MuJoCo world through the robot's loop with a policy that never acts, and "
-                    "what the controller saw each frame is written to one sg-traces/2 .npz file.")
+                    "what the controller saw each frame is written to one sg-traces/2 .npz file "
+                    "(format: docs/architecture.md, \"Perception traces\").")
     p.add_argument("--pool", choices=("lab", "adapt", "live"), default="lab",
                    help="participant pool (tune on lab and adapt; keep live for judging the tuned policy)")
     p.add_argument("--out", required=True, help="output .npz file, e.g. data/traces/lab.npz (written atomically)")
-    p.add_argument("--participants", type=int, default=None, help="use the first N participants (default: all)")
-    p.add_argument("--gestures", nargs="+", default=list(ALL_CLASSES), metavar="G",
-                   help=f"gestures to record (default: all 10: {' '.join(ALL_CLASSES)})")
-    p.add_argument("--takes", type=int, default=1, help="takes per gesture per participant (default 1)")
+    p.add_argument("--participants", type=int, default=None,
+                   help="use the first N participants of the pool (unset: all of them)")
+    p.add_argument("--gestures", nargs="+", action=NameList, default=list(ALL_CLASSES), metavar="NAME",
+                   help="gestures to record, space- or comma-separated")
+    p.add_argument("--takes", type=int, default=1, help="takes per gesture per participant")
     p.add_argument("--seed", type=int, default=0, help="trial seed (placement, sensor noise), as scenarios.greeter --seed")
     p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
                    help="rendered camera perception, or exact keypoints (separates recognizer from perception errors)")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
-    p.add_argument("--workers", type=int, default=1, help="processes recording trials in parallel (same output for any N)")
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes (0: one per CPU core); the output does not depend on it")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads of a single worker (0: automatic, 1 when other processes already fill "
+                        "the cores, else all cores); with several workers each uses 1")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -461,9 +511,16 @@ def main(argv=None) -> int:
     try:
         config = FullModeConfig(pool=args.pool, participants=args.participants, gestures=tuple(args.gestures),
                                 takes=args.takes, seed=args.seed, sensing=args.sensing, checkpoint=args.checkpoint)
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        traces = record_traces(config, workers=args.workers)
+        if args.workers < 0 or args.threads < 0:
+            raise ValueError(f"--workers and --threads must be >= 0 (0: automatic), got {args.workers}, {args.threads}")
+        workers = args.workers or os.cpu_count() or 1
+        if workers == 1:
+            import torch
+
+            from sg.recognition.train import auto_threads
+
+            torch.set_num_threads(args.threads or auto_threads())
+        traces = record_traces(config, workers=workers, progress=not args.no_progress)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -36,6 +36,7 @@ from scenarios.faults.monitor import RULES, SafetyMonitor, SafetyRules
 from scenarios.faults.plan import FAULTS, FaultPlan, draw_plan
 from scenarios.trial import ProtocolError, TrialConfig, trial_seed
 from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.cli import make_parser
 from sg.core.io import atomic_write_json, atomic_write_text, fsync_dir, new_run_folder
 from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES
@@ -468,22 +469,27 @@ def run(config: CampaignConfig | None, *, out: str = "runs", resume: str | None 
 
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of the fault campaign."""
-    p = argparse.ArgumentParser(prog="python -m scenarios.faults", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = make_parser("python -m scenarios.faults", __doc__.split("\n\n")[0] + " Faults, invariants and statistics: "
+                                "docs/protocols.md, \"Safety under faults\".")
     p.add_argument("--mode", choices=("fast", "full"), default="fast", help="trace replay (volume) or the MuJoCo world")
-    p.add_argument("--trials", type=int, default=None, help="number of trials (default 1000; with --resume: the run's)")
+    p.add_argument("--trials", type=int, default=None, help="number of trials; unset: 1000, or with --resume the run's")
     p.add_argument("--seed", type=int, default=0, help="campaign seed: faults, participants and takes follow from it")
-    p.add_argument("--traces", nargs="+", default=[], help="fast mode: sg-traces/2 files (python -m scenarios.env.traces)")
+    p.add_argument("--traces", nargs="+", default=[], metavar="FILE",
+                   help="fast mode: sg-traces/2 files (python -m scenarios.env.traces); unset: required in fast mode")
     p.add_argument("--pool", default="adapt", choices=("lab", "adapt", "live"), help="full mode: participant pool")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="full mode: recognizer checkpoint")
-    p.add_argument("--policy", default=None, metavar="FILE", help="ConservativeParams JSON (default: the shipped defaults)")
+    p.add_argument("--policy", default="conservative", metavar="NAME", choices=("conservative",),
+                   help="greeter policy by its registry name (the campaign checks the conservative policy)")
+    p.add_argument("--policy-params", default=None, metavar="FILE",
+                   help="ConservativeParams JSON; unset: the policy's defaults")
     p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"), help="full mode: sensing")
     p.add_argument("--moving-every", type=int, default=3, help="every k-th trial is a moving-person trial (0: none)")
-    p.add_argument("--workers", type=int, default=1, help="local worker processes")
+    p.add_argument("--workers", type=int, default=0,
+                   help="worker processes (0: one per CPU core); results do not depend on it")
     p.add_argument("--ray", action="store_true", help="spread the trials over a Ray cluster (RAY_ADDRESS, or local Ray)")
     p.add_argument("--time-limit", type=float, default=0.0, help="stop starting trials after this many seconds (0: none)")
     p.add_argument("--out", default="runs", help="root of run folders (a run writes <out>/faults-<UTC time>/)")
-    p.add_argument("--resume", default=None, metavar="DIR", help="continue an interrupted run folder")
+    p.add_argument("--resume", default=None, metavar="DIR", help="continue an interrupted run folder; unset: a new run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -494,8 +500,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = None if args.resume else CampaignConfig(
             mode=args.mode, trials=args.trials or 1000, seed=args.seed, traces=tuple(args.traces), pool=args.pool,
-            checkpoint=args.checkpoint, policy=args.policy, sensing=args.sensing, moving_every=args.moving_every)
-        folder, summary = run(config, out=args.out, resume=args.resume, workers=args.workers, use_ray=args.ray,
+            checkpoint=args.checkpoint, policy=args.policy_params, sensing=args.sensing, moving_every=args.moving_every)
+        if args.workers < 0:
+            raise ProtocolError(f"--workers must be >= 0 (0: one per CPU core), got {args.workers}")
+        folder, summary = run(config, out=args.out, resume=args.resume, workers=args.workers or os.cpu_count() or 1,
+                              use_ray=args.ray,
                               time_limit_s=args.time_limit, progress=not args.no_progress, trials=args.trials)
     except (ProtocolError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

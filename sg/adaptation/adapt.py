@@ -22,6 +22,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from sg.core.cli import NameList
 from sg.core.types import ORIGINAL_CLASSES
 from sg.recognition.checkpoint import CheckpointError, load_model, save_checkpoint
 from sg.recognition.model import DualStreamGCN
@@ -389,22 +390,30 @@ def format_gate(result: GateResult) -> str:
     return "\n".join(lines) + f"\n\ngate ({b.clips} clips): {verdict}"
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``python -m sg.adaptation.adapt`` command line."""
     d = AdaptConfig()
-    p = argparse.ArgumentParser(prog="python -m sg.adaptation.adapt", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--base", required=True, help="checkpoint of the deployed model (e.g. the 7-class one)")
-    p.add_argument("--rehearsal", required=True, help="sg-windows/1 file of the original human-labelled windows")
-    p.add_argument("--pseudo", required=True,
+    p = argparse.ArgumentParser(prog="python -m sg.adaptation.adapt", formatter_class=_HelpFormatter,
+                                description=__doc__ + "\nThe protocol around it: docs/protocols.md, P4.\n")
+    p.add_argument("--base", required=True, default=argparse.SUPPRESS,
+                   help="checkpoint of the deployed model (e.g. the 7-class one)")
+    p.add_argument("--rehearsal", required=True, default=argparse.SUPPRESS,
+                   help="sg-windows/1 file of the original human-labelled windows")
+    p.add_argument("--pseudo", required=True, default=argparse.SUPPRESS,
                    help="sg-windows/1 file of verified pseudo-labelled windows (python -m sg.adaptation.segments export)")
-    p.add_argument("--out", required=True, help="where to write the adapted checkpoint (only if the gate passes)")
+    p.add_argument("--out", required=True, default=argparse.SUPPRESS,
+                   help="where to write the adapted checkpoint (only if the gate passes)")
     p.add_argument("--validation", default=None,
-                   help="held-out sg-windows/1 file for the gate; default: hold out --val-fraction of the clips of "
+                   help="held-out sg-windows/1 file for the gate; unset: hold out --val-fraction of the clips of "
                         "both training sets")
     p.add_argument("--val-fraction", type=float, default=0.2, help="clips held out per class when --validation is absent")
-    p.add_argument("--classes", nargs="+", default=None,
-                   help="the expanded vocabulary in output order (default: the base classes, then the pseudo set's others)")
+    p.add_argument("--classes", nargs="+", action=NameList, default=None, metavar="NAME",
+                   help="the expanded vocabulary in output order, space- or comma-separated, or a count N for the "
+                        "first N of the vocabulary; unset: the base classes, then the pseudo set's others")
     p.add_argument("--lr", type=float, default=d.lr, help=f"fine-tuning learning rate (paper: {d.lr})")
     p.add_argument("--epochs", type=int, default=d.epochs, help=f"fine-tuning epochs (paper: {d.epochs})")
     p.add_argument("--freeze-epochs", type=int, default=d.freeze_backbone_epochs,
@@ -412,17 +421,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"minibatch size (paper: {d.batch_size})")
     p.add_argument("--seed", type=int, default=d.seed, help=f"seed of initialisation, shuffling and the split (paper: {d.seed})")
     p.add_argument("--rehearsal-clips", type=int, default=None, metavar="N",
-                   help="rehearse on at most N clips per original class (a balanced memory, seeded); default: all")
+                   help="rehearse on at most N clips per original class (a balanced memory, seeded); unset: all")
     p.add_argument("--max-original-drop", type=float, default=100 * d.max_original_drop,
-                   help="gate: largest allowed drop of original-class clip accuracy, in points (default 1)")
+                   help="gate: largest allowed drop of original-class clip accuracy, in points")
     p.add_argument("--min-new-gain", type=float, default=100 * d.min_new_gain,
-                   help="gate: new-class clip accuracy must rise by more than this many points (default 0)")
+                   help="gate: new-class clip accuracy must rise by more than this many points")
     p.add_argument("--work-dir", default=None,
-                   help="sg.recognition.train's folder (history, resume point); default: <out without suffix>.work next to --out")
+                   help="sg.recognition.train's folder (history, resume point); unset: <out without suffix>.work next "
+                        "to --out")
     p.add_argument("--no-resume", action="store_true", help="start fine-tuning afresh even if --work-dir has a resume point")
-    p.add_argument("--report", default=None, help="also write the gate's figures as JSON here, passed or not")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: 1 when the load average fills the cores, else all)")
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.add_argument("--report", default=None, help="also write the gate's figures as JSON here, passed or not; unset: none")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads (0: automatic, 1 when other processes already fill the cores, else all "
+                        "cores)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -431,6 +443,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.classes and len(args.classes) == 1 and args.classes[0].isdigit():
+        from sg.core.types import ALL_CLASSES
+
+        args.classes = list(ALL_CLASSES[:int(args.classes[0])])
     try:
         config = AdaptConfig(lr=args.lr, epochs=args.epochs, freeze_backbone_epochs=args.freeze_epochs,
                              batch_size=args.batch_size, seed=args.seed, max_original_drop=args.max_original_drop / 100,

@@ -30,6 +30,7 @@ import numpy as np
 
 import sg.hardware.backends  # noqa: F401  (adds the robot's cameras, ONNX models and G1 links to the registries)
 from sg.core.assets import DEFAULT_CHECKPOINT
+from sg.core.cli import make_parser
 from sg.core.io import atomic_write_json, atomic_write_text, new_run_folder
 from sg.core.machine import describe_machine
 from sg.core.types import Command
@@ -210,41 +211,77 @@ def run(config: DeployConfig, *, progress: bool = True) -> DeployResult:
                        tick_robot=config.replay)
     if not config.replay:
         robot.start()
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    stop_signal = _StopSignal()
+    previous = stop_signal.install()
     t_start = time.monotonic()
     try:
-        while not (config.max_frames and loop.frames >= config.max_frames):
-            if config.duration_s and time.monotonic() - t_start >= config.duration_s:
-                break
-            try:
-                loop.step()
-            except StopIteration:  # the end of a video
-                break
-    except KeyboardInterrupt:
-        log.info("interrupted: stopping the robot")
+        try:
+            while not (config.max_frames and loop.frames >= config.max_frames):
+                if stop_signal.received:  # its KeyboardInterrupt was swallowed on the way (see _StopSignal)
+                    raise KeyboardInterrupt
+                if config.duration_s and time.monotonic() - t_start >= config.duration_s:
+                    break
+                try:
+                    loop.step()
+                except StopIteration:  # the end of a video
+                    break
+        except KeyboardInterrupt:
+            log.info("interrupted: stopping the robot")
+        finally:
+            stop_signal.armed = False  # a second Ctrl-C must not cut the StopMove short
+            run_log.bar.close()
+            robot.close()  # StopMove first, whatever happened
+            camera.close()
+            segments = 0
+            if miner is not None:
+                miner.flush(frame_clock.t)
+                segments = len(miner.records)
+                miner.close()
+                store.close()
+            wall = time.monotonic() - t_start
+            result.frames, result.dropped, result.commands = loop.frames, loop.dropped, run_log.commands
+            atomic_write_text(path / "frames.csv", _csv_text(FRAME_COLUMNS, run_log.frames))
+            _write_commands(path, result.commands)
+            result.summary = _summary(path, config, run_log.frames, result, robot, segments, wall)
+            atomic_write_json(path / "summary.json", result.summary, sort_keys=True)
+            atomic_write_text(path / "report.md", format_report(result.summary))
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        run_log.bar.close()
-        robot.close()  # StopMove first, whatever happened
-        camera.close()
-        segments = 0
-        if miner is not None:
-            miner.flush(frame_clock.t)
-            segments = len(miner.records)
-            miner.close()
-            store.close()
-        wall = time.monotonic() - t_start
-        result.frames, result.dropped, result.commands = loop.frames, loop.dropped, run_log.commands
-        atomic_write_text(path / "frames.csv", _csv_text(FRAME_COLUMNS, run_log.frames))
-        _write_commands(path, result.commands)
-        result.summary = _summary(path, config, run_log.frames, result, robot, segments, wall)
-        atomic_write_json(path / "summary.json", result.summary, sort_keys=True)
-        atomic_write_text(path / "report.md", format_report(result.summary))
+        stop_signal.restore(previous)
     return result
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+class _StopSignal:
+    """SIGTERM and Ctrl-C (SIGINT) during a run: the first raises KeyboardInterrupt, and every one is remembered.
+
+    The loop also checks the record at every frame, because the exception can be swallowed:
+    unitree_sdk2py's RPC future catches every exception while it waits for a reply (it prints
+    "[Future] future wait error" and reports a timeout), and on a slow or lossy link the loop
+    spends most of its time there. Once shutdown begins (``armed`` off) signals only are recorded,
+    so a second one cannot interrupt the StopMove. SIGINT is taken over only from Python's default
+    handler (a process started with SIGINT ignored keeps ignoring it).
+    """
+
+    def __init__(self):
+        self.received: list[int] = []
+        self.armed = True
+
+    def __call__(self, signum, frame):
+        self.received.append(signum)
+        if self.armed:
+            self.armed = False
+            raise KeyboardInterrupt
+
+    def install(self) -> dict:
+        """Handle SIGTERM (and SIGINT where Python's default handles it); returns the handlers to restore."""
+        previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, self)}
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            previous[signal.SIGINT] = signal.signal(signal.SIGINT, self)
+        return previous
+
+    @staticmethod
+    def restore(previous: dict) -> None:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _progress(enabled: bool):
@@ -280,14 +317,12 @@ def _summary(path: Path, config: DeployConfig, frames, result: DeployResult, rob
 # --- CLI ---------------------------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The CLI of the on-robot entry point."""
-    p = argparse.ArgumentParser(
-        prog="python -m sg.hardware.deploy",
-        description="Run SocioGesture on the robot: camera -> YOLO11n + RTMW (ONNX Runtime) -> BoT-SORT -> "
-                    "recognizer -> greeter policy -> Unitree G1 (unitree_sdk2), with uncertain-segment mining. "
-                    "Ctrl-C stops the robot (StopMove) and writes the run folder.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+THREADS_HELP = ("CPU threads for torch and onnxruntime (0: automatic, 1 when other processes already fill the cores, "
+                "else all cores)")
+
+
+def _add_source_args(p: argparse.ArgumentParser) -> None:
+    """Camera, model and DDS options shared by a run and ``doctor`` (same names, defaults and meaning)."""
     p.add_argument("--camera", default="realsense",
                    help="'realsense' (colour + aligned depth), a USB camera index (0), an RTSP/HTTP URL, or a video "
                         "file (replayed on its own clock, deterministic)")
@@ -295,46 +330,101 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=int, default=480, help="capture height (live cameras)")
     p.add_argument("--fps", type=int, default=30, help="capture rate (live cameras)")
     p.add_argument("--det-model", default="models/yolo11n.onnx",
-                   help="YOLO11n ONNX file (Ultralytics export: `yolo export model=yolo11n.pt format=onnx imgsz=640`)")
+                   help="YOLO11n ONNX file (Ultralytics export: `yolo export model=yolo11n.pt format=onnx imgsz=640`; "
+                        "docs/hardware.md)")
     p.add_argument("--pose-model", default="models/rtmw-l-256x192.onnx",
-                   help="RTMW whole-body ONNX file (end2end.onnx from the mmpose RTMW onnx_sdk zip)")
+                   help="RTMW whole-body ONNX file (end2end.onnx from the mmpose RTMW onnx_sdk zip; docs/hardware.md)")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors + metadata)")
     p.add_argument("--detector", default="yolo11n-onnx", choices=sorted(DETECTORS), help="person detector backend")
     p.add_argument("--pose", default="rtmw-onnx", choices=sorted(POSE_ESTIMATORS), help="whole-body pose backend")
     p.add_argument("--backend", default="torch", choices=sorted(RECOGNIZERS),
                    help="recognizer inference: torch, onnx (ONNX Runtime), auto (onnx when installed)")
-    p.add_argument("--policy", default="conservative", choices=sorted(POLICIES), help="greeter policy backend")
-    p.add_argument("--policy-params", metavar="FILE", default=None,
-                   help="JSON parameters for the policy (for the conservative policy: ConservativeParams, e.g. "
-                        "threshold, cooldown_s, approach_stop_distance_m); default: the paper's values")
-    p.add_argument("--dry-run", action="store_true", help="log every robot command instead of sending it (no SDK needed)")
+    p.add_argument("--cpu", action="store_true", help="run the ONNX models on the CPU even when CUDA is available")
     p.add_argument("--domain", type=int, default=0, help="DDS domain id: 0 for the robot, 1 for the simulator bridge")
-    p.add_argument("--interface", default=None, help="network interface wired to the robot (e.g. enp3s0); 'lo' for the simulator")
+    p.add_argument("--interface", default=None,
+                   help="network interface wired to the robot, e.g. enp3s0 ('lo' for the simulator bridge; "
+                        "unset: CycloneDDS picks one)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI of the on-robot entry point."""
+    p = make_parser("python -m sg.hardware.deploy", "Run SocioGesture on the robot: camera -> YOLO11n + RTMW (ONNX Runtime) -> BoT-SORT -> "
+                    "recognizer -> greeter policy -> Unitree G1 (unitree_sdk2), with uncertain-segment mining. "
+                    "Ctrl-C stops the robot (StopMove) and writes the run folder. Before the first run, "
+                    "`python -m sg.hardware.deploy doctor` checks the camera, models, DDS link, odometry topic "
+                    "and clock (`doctor --help`). The robot-side facts are in docs/hardware.md.")
+    _add_source_args(p)
+    p.add_argument("--policy", metavar="NAME", default="conservative", choices=sorted(POLICIES),
+                   help=f"greeter policy, by its registry name ({', '.join(sorted(POLICIES))}); its parameters "
+                        "come from --policy-params FILE")
+    p.add_argument("--policy-params", metavar="FILE", default=None,
+                   help="JSON parameters of the policy (for conservative: sg-conservative-params/1, e.g. threshold, "
+                        "cooldown_s, approach_stop_distance_m; policies/params/ holds examples); unset: the paper's "
+                        "values")
+    p.add_argument("--dry-run", action="store_true", help="log every robot command instead of sending it (no SDK needed)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0: until Ctrl-C or end of video)")
     p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: no limit)")
     p.add_argument("--mine", action="store_true", help="save uncertain segments (u > 0.3) with RGB clips under <run>/segments")
     p.add_argument("--out", default="runs", help="root folder of run folders (a run writes <out>/deploy-<UTC time>/)")
-    p.add_argument("--threads", type=int, default=0, help="CPU threads for torch and onnxruntime (0: library default)")
-    p.add_argument("--cpu", action="store_true", help="run the ONNX models on the CPU even when CUDA is available")
+    p.add_argument("--threads", type=int, default=0, help=THREADS_HELP)
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging verbosity")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
+def build_doctor_parser() -> argparse.ArgumentParser:
+    """The CLI of ``python -m sg.hardware.deploy doctor``."""
+    from sg.hardware.doctor import CHECKS
+
+    p = make_parser("python -m sg.hardware.deploy doctor", "Check what a robot run needs, one line per check, and send nothing to the robot: the camera "
+                    "delivers a frame; the ONNX models and the recognizer checkpoint load; DDS starts and the "
+                    "robot's rt/lowstate arrives; the G1 odometry topic (rt/odommodestate) arrives; the clock that "
+                    "stamps frames and runs the watchdog is steady. Exit status 0 when every check passed, 1 when "
+                    "one failed, 2 on a bad option. The options mean what they mean for a run (docs/hardware.md).")
+    _add_source_args(p)
+    p.add_argument("--timeout", type=float, default=2.0,
+                   help="seconds to wait for each DDS topic (the camera gets at least 3)")
+    p.add_argument("--skip", nargs="+", default=[], metavar="CHECK", choices=CHECKS,
+                   help=f"checks to leave out, e.g. `--skip dds odometry` without a robot ({', '.join(CHECKS)})")
+    return p
+
+
 def config_from_args(args: argparse.Namespace) -> DeployConfig:
     """DeployConfig from parsed CLI arguments."""
+    from sg.core.cli import auto_threads
+
     providers = ("CPUExecutionProvider",) if args.cpu else BackendConfig.providers
+    threads = args.threads if args.threads != 0 else auto_threads()
     backends = BackendConfig(
         camera="realsense" if args.camera == "realsense" else "opencv", camera_source=args.camera,
         detector=args.detector, pose=args.pose, recognizer=args.backend, policy=args.policy,
         robot="g1-dry-run" if args.dry_run else "g1-dds", width=args.width, height=args.height, fps=args.fps,
         det_model=args.det_model, pose_model=args.pose_model, checkpoint=args.checkpoint, providers=providers,
-        threads=args.threads, policy_params=args.policy_params, domain=args.domain, interface=args.interface)
+        threads=threads, policy_params=args.policy_params, domain=args.domain, interface=args.interface)
     return DeployConfig(backends, duration_s=args.duration, max_frames=args.max_frames, mine=args.mine, out=args.out)
 
 
+def doctor_main(argv: Sequence[str]) -> int:
+    """``python -m sg.hardware.deploy doctor ...``: 0 when every check passed, 1 when one failed, 2 on bad options."""
+    from sg.hardware.doctor import run_doctor
+
+    args = build_doctor_parser().parse_args(list(argv))
+    if args.timeout <= 0:
+        print(f"error: --timeout must be positive, got {args.timeout}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level="WARNING", format="%(levelname)s %(name)s: %(message)s")
+    return run_doctor(camera=args.camera, width=args.width, height=args.height, fps=args.fps,
+                      det_model=args.det_model, pose_model=args.pose_model, checkpoint=args.checkpoint,
+                      detector=args.detector, pose=args.pose, backend=args.backend,
+                      providers=("CPUExecutionProvider",) if args.cpu else None, domain=args.domain,
+                      interface=args.interface, timeout_s=args.timeout, skip=args.skip)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry point."""
+    """CLI entry point; ``doctor`` as the first word runs the checks instead of the robot."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["doctor"]:
+        return doctor_main(argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from sg.hardware.cameras import CameraError

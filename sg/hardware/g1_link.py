@@ -2,7 +2,8 @@
 
 ``DryRunLink`` logs every call and sends nothing. ``UnitreeSdkLink`` talks DDS through
 unitree_sdk2py (imported lazily): the ``sport`` (LocoClient) and ``arm`` (G1ArmActionClient)
-RPC services, the ``rt/arm_sdk`` upper-body channel, and odometry from ``rt/sportmodestate``.
+RPC services, the ``rt/arm_sdk`` upper-body channel, and odometry from ``rt/odommodestate`` (the G1
+State Estimator's 500 Hz ``SportModeState_``; ``rt/sportmodestate`` is the Go2's topic).
 It serves the real robot (domain 0, the NIC wired to it) and the simulator's bridge (domain 1,
 loopback) alike. The SDK facts below are in docs/hardware.md, "unitree_sdk2 and DDS".
 """
@@ -26,7 +27,9 @@ API_EXECUTE_ACTION = 7106                           # arm service
 TASK_WAVE, TASK_SHAKE_REACH, TASK_SHAKE_WITHDRAW = 0, 2, 3
 ARM_ACTION_RELEASE = 99
 RPC_TIMEOUT_CODE = 3104
-ARM_SDK_TOPIC, LOWSTATE_TOPIC, SPORTSTATE_TOPIC = "rt/arm_sdk", "rt/lowstate", "rt/sportmodestate"
+# Odometry: Unitree's G1 "Odometer Service Interface" (State Estimator >= 1.0.0.1) publishes unitree_go
+# SportModeState_ on rt/odommodestate at 500 Hz and rt/lf/odommodestate at 20 Hz.
+ARM_SDK_TOPIC, LOWSTATE_TOPIC, SPORTSTATE_TOPIC = "rt/arm_sdk", "rt/lowstate", "rt/odommodestate"
 ARM_SDK_WEIGHT_INDEX = 29                           # motor_cmd[29].q is the arm_sdk blend weight
 UPPER_BODY = tuple(range(12, 29))                   # waist yaw/roll/pitch + both arms, motor order
 SDK_INSTALL_HINT = (

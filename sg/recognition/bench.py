@@ -25,6 +25,7 @@ import torch
 
 from sg.core.machine import describe_machine
 
+from sg.core.cli import make_parser
 from sg.core.skeleton import HRI_LAYOUT, BodyHandLayout
 from sg.recognition.windows import WindowDataset, slice_windows
 
@@ -262,18 +263,31 @@ def machine() -> str:
     return f"{describe_machine()}, torch {torch.__version__}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    """CLI entry point."""
-    p = argparse.ArgumentParser(prog="python -m sg.recognition.bench",
-                                description="Recognizer latency (per backend, 1 and 3 tracks) and training throughput.")
-    p.add_argument("--repeats", type=int, default=50, help="timed forward passes per latency row (default 50)")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads for torch and onnxruntime (default 2)")
-    p.add_argument("--train-steps", type=int, default=6, help="timed training steps per precision (default 6)")
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sg.recognition.bench`` argument parser."""
+    p = make_parser("python -m sg.recognition.bench", "Recognizer latency (per backend, 1 and 3 tracks) and training throughput "
+                                            "(what the figures mean: docs/protocols.md, P2).")
+    p.add_argument("--repeats", type=int, default=50, help="timed forward passes per latency row")
+    p.add_argument("--threads", type=int, default=2,
+                   help="CPU threads for torch and onnxruntime (0: automatic, 1 when other processes already fill "
+                        "the cores, else all cores)")
+    p.add_argument("--train-steps", type=int, default=6, help="timed training steps per precision")
     p.add_argument("--no-compile", action="store_true", help="skip torch.compile (its first call compiles for minutes)")
     p.add_argument("--skip-train", action="store_true", help="latency only")
     p.add_argument("--skip-latency", action="store_true", help="training throughput only")
-    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
-    args = p.parse_args(argv)
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file; unset: print only")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point."""
+    from sg.core.cli import auto_threads
+
+    args = build_parser().parse_args(argv)
+    if args.threads < 0:
+        print(f"error: --threads must be >= 0 (0: automatic), got {args.threads}", file=sys.stderr)
+        return 2
+    args.threads = args.threads or auto_threads()
     report: dict = {"machine": machine()}
     print(f"machine: {report['machine']}")
     if not args.skip_latency:

@@ -55,19 +55,36 @@ def calibrate_checkpoint(checkpoint: str | Path, data: WindowDataset, subjects: 
     return new_meta
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sg.recognition.calibrate`` argument parser."""
+    p = argparse.ArgumentParser(prog="python -m sg.recognition.calibrate", formatter_class=_HelpFormatter,
+                                description=__doc__ + "\nCalibration in the checkpoint format: docs/architecture.md.\n")
+    p.add_argument("--checkpoint", required=True, default=argparse.SUPPRESS,
+                   help="checkpoint to calibrate (sg-checkpoint/1 safetensors)")
+    p.add_argument("--data", required=True, default=argparse.SUPPRESS,
+                   help="windows (.npz, sg-windows/1) holding the validation subjects")
+    p.add_argument("--subjects", default="", help="comma-separated held-out subjects (empty: every window)")
+    p.add_argument("--out", default=None, help="output checkpoint; unset: replace --checkpoint atomically")
+    p.add_argument("--diagram", default=None, help="reliability diagram PNG; unset: <out>.reliability.png")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads (0: automatic, 1 when other processes already fill the cores, else all "
+                        "cores)")
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point."""
-    p = argparse.ArgumentParser(prog="python -m sg.recognition.calibrate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--checkpoint", required=True, help="checkpoint to calibrate (sg-checkpoint/1 safetensors)")
-    p.add_argument("--data", required=True, help="windows (.npz, sg-windows/1) holding the validation subjects")
-    p.add_argument("--subjects", default="", help="comma-separated held-out subjects (default: every window)")
-    p.add_argument("--out", default=None, help="output checkpoint (default: replace --checkpoint atomically)")
-    p.add_argument("--diagram", default=None, help="reliability diagram PNG (default: <out>.reliability.png)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's)")
-    args = p.parse_args(argv)
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
+    from sg.core.cli import auto_threads
+
+    args = build_parser().parse_args(argv)
+    if args.threads < 0:
+        print(f"error: --threads must be >= 0 (0: automatic), got {args.threads}", file=sys.stderr)
+        return 2
+    torch.set_num_threads(args.threads or auto_threads())
     subjects = [s.strip() for s in args.subjects.split(",") if s.strip()] or None
     try:
         data = WindowDataset.load(args.data)

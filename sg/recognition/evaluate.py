@@ -11,7 +11,8 @@ realizations of the accuracy pooled over all held-out windows, exactly the layou
 including its calibration (``calibration_summary``: expected calibration error, 15 equal-width
 bins, with the checkpoint's temperature and without it, and the reliability diagram
 ``reliability.png``); ``python -m sg.recognition.evaluate --data windows.npz --loso`` runs P1. Both write
-JSON and Markdown.
+JSON and Markdown, and ``masking_curves.png`` (accuracy against the masking ratio per training mode,
+``sg.recognition.plots``), embedded in the Markdown.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from sg.core.cli import NameList, make_parser
 from sg.recognition.checkpoint import CheckpointError, load_model, temperature_of
 from sg.recognition.features import FeatureConfig, as_tensor, derive_channels, normalize
 from sg.recognition.losses import TRAINING_MODES
@@ -238,11 +240,24 @@ def loso(dataset: WindowDataset, config, out_dir: str | os.PathLike, *, modes: S
               "realizations": realizations, "seed": seed, "train_config": config.to_dict(),
               "dataset_sha256": dataset.sha256(), "table": table, "folds": results}
     _write(out / "loso.json", json.dumps(report, indent=2))
+    masking_figure(out, table, f"LOSO, {len(subjects)} folds, {len(dataset)} windows")
     _write(out / "loso.md", "# P1: LOSO recognition and occlusion robustness (simulation)\n\n"
            f"{len(subjects)} folds, {len(dataset.classes)} classes ({', '.join(dataset.classes)}), "
            f"{len(dataset)} windows. Clean: mean ± std over folds. Occlusions: mean ± std over {realizations} "
-           "realizations of the accuracy pooled over all held-out windows. Percent.\n\n" + markdown_table(table) + "\n")
+           "realizations of the accuracy pooled over all held-out windows. Percent.\n\n" + markdown_table(table) + "\n\n"
+           + MASKING_LINK + "\n")
     return report
+
+
+MASKING_NAME = "masking_curves.png"
+MASKING_LINK = f"![Accuracy against the random masking ratio per training mode, and the structured occlusions]({MASKING_NAME})"
+
+
+def masking_figure(out_dir: str | os.PathLike, table: dict, title: str = "") -> Path:
+    """``masking_curves.png`` in ``out_dir``: accuracy vs masking ratio per mode (``sg.recognition.plots``)."""
+    from sg.recognition.plots import masking_curves
+
+    return masking_curves(Path(out_dir) / MASKING_NAME, table, COLUMNS, COLUMN_TITLES, MODE_TITLES, title=title)
 
 
 def _write(path: Path, text: str) -> None:
@@ -254,26 +269,34 @@ def _write(path: Path, text: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``python -m sg.recognition.evaluate`` argument parser."""
-    p = argparse.ArgumentParser(prog="python -m sg.recognition.evaluate",
-                                description="Evaluate recognition and occlusion robustness (P1, paper Tables 1 and 6).")
-    p.add_argument("--data", required=True, help="windows to evaluate on / run LOSO over (.npz, sg-windows/1)")
-    p.add_argument("--out", required=True, help="output folder for eval.json/eval.md or loso.json/loso.md")
-    p.add_argument("--checkpoint", default=None, help="score this trained model on --data (no training)")
+    p = make_parser("python -m sg.recognition.evaluate", "Evaluate recognition and occlusion robustness (P1, paper Tables 1 and 6; "
+                                            "docs/protocols.md).")
+    p.add_argument("--data", required=True, default=argparse.SUPPRESS,
+                   help="windows to evaluate on / run LOSO over (.npz, sg-windows/1)")
+    p.add_argument("--out", required=True, default=argparse.SUPPRESS,
+                   help="output folder for eval.json/eval.md or loso.json/loso.md")
+    p.add_argument("--checkpoint", default=None,
+                   help="score this trained model on --data (no training); unset: --loso is needed")
     p.add_argument("--loso", action="store_true", help="run leave-one-subject-out training + evaluation")
     p.add_argument("--modes", default=",".join(TRAINING_MODES), help="LOSO training modes, comma-separated")
-    p.add_argument("--subjects", default="", help="LOSO: held-out subjects to run (default: all)")
-    p.add_argument("--classes", default="", help="LOSO: class names or a count N for the first N (default all)")
+    p.add_argument("--subjects", default="", help="LOSO: held-out subjects to run, comma-separated (empty: all)")
+    p.add_argument("--classes", nargs="+", action=NameList, default=[], metavar="NAME",
+                   help="LOSO: classes, space- or comma-separated, or a count N for the first N of the dataset's "
+                        "classes; unset: all of them")
     p.add_argument("--config", choices=("paper", "small"), default="paper", help="LOSO model size")
-    p.add_argument("--epochs", type=int, default=80, help="LOSO training epochs per fold (default 80)")
-    p.add_argument("--batch-size", type=int, default=64, help="LOSO batch size (default 64)")
-    p.add_argument("--lr", type=float, default=0.05, help="LOSO peak learning rate (default 0.05)")
-    p.add_argument("--train-seed", type=int, default=42, help="LOSO training seed (default 42)")
-    p.add_argument("--realizations", type=int, default=3, help="independent realizations per occlusion (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the occlusion realizations (default 0)")
-    p.add_argument("--workers", type=int, default=0, help="parallel fold processes (default: one per CPU core)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads per fold process, or for --checkpoint scoring (default: cores / workers; "
-                        "auto for scoring)")
+    p.add_argument("--epochs", type=int, default=80, help="LOSO training epochs per fold")
+    p.add_argument("--batch-size", type=int, default=64, help="LOSO batch size")
+    p.add_argument("--lr", type=float, default=0.05, help="LOSO peak learning rate")
+    p.add_argument("--train-seed", type=int, default=42, help="LOSO training seed")
+    p.add_argument("--realizations", type=int, default=3, help="independent realizations per occlusion")
+    p.add_argument("--seed", type=int, default=0, help="seed of the occlusion realizations")
+    p.add_argument("--workers", type=int, default=0,
+                   help="parallel fold processes (0: one per CPU core, at most one per fold)")
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads per fold process, or for --checkpoint scoring (0: automatic; LOSO: cores / "
+                        "workers; scoring: 1 when other processes already fill the cores, else all cores)")
     p.add_argument("--ray", action="store_true", help="run the folds on a Ray cluster (RAY_ADDRESS, or local Ray)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -288,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         data = WindowDataset.load(args.data)
         if args.checkpoint:
-            from sg.recognition.train import auto_threads
+            from sg.core.cli import auto_threads
             torch.set_num_threads(args.threads or auto_threads())
             model, meta = load_model(args.checkpoint)
             if list(meta["classes"]) != list(data.classes):
@@ -303,13 +326,15 @@ def main(argv: list[str] | None = None) -> int:
                       "classes": meta["classes"], "result": result, "calibration": cal}
             _write(out / "eval.json", json.dumps(report, indent=2))
             md = markdown_table({meta.get("train_config", {}).get("mode", "model"): result})
+            masking_figure(out, {meta.get("train_config", {}).get("mode", "model"): result},
+                           f"{Path(args.checkpoint).name} on {Path(args.data).name}: {result['n']} windows")
             cal_md = (f"Calibration (fused head, 15 equal-width bins): ECE {100 * cal['ece']:.2f}% at the checkpoint's "
                       f"temperature {t:.3f} ({100 * cal['ece_uncalibrated']:.2f}% at T = 1); mean top-1 confidence "
                       f"{cal['mean_confidence']:.3f} ({cal['mean_confidence_uncalibrated']:.3f} at T = 1). "
                       f"Reliability diagram: reliability.png.")
             _write(out / "eval.md", f"# Recognition on {args.data}\n\nModel {meta['weights_sha256'][:12]}, "
                    f"{result['n']} windows. Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n\n"
-                   f"{cal_md}\n")
+                   f"{cal_md}\n\n{MASKING_LINK}\n\n![Reliability diagram](reliability.png)\n")
             print(md)
             print(cal_md)
             return 0
@@ -320,12 +345,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --modes {bad} unknown; choose from {list(TRAINING_MODES)}", file=sys.stderr)
             return 2
         config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.train_seed,
-                             classes=_parse_classes(args.classes, data),
+                             classes=_parse_classes(",".join(args.classes), data),
                              model=ModelConfig.paper() if args.config == "paper" else ModelConfig.small())
         subjects = [s.strip() for s in args.subjects.split(",") if s.strip()] or None
         report = loso(data, config, out, modes=modes, subjects=subjects, realizations=args.realizations,
                       seed=args.seed, workers=args.workers or None, threads=args.threads or None,
-                      use_ray=args.ray)
+                      use_ray=args.ray, progress=not args.no_progress)
         print(markdown_table(report["table"]))
         return 0
     except (WindowDatasetError, CheckpointError, ValueError, RuntimeError) as exc:

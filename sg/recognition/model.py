@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sg.core.cli import NameList, make_parser
 from sg.core.skeleton import HRI_LAYOUT, NTU_LAYOUT, BodyHandLayout, PartLayout, get_layout
 from sg.recognition.features import FACE_CHANNELS, NUM_CHANNELS
 
@@ -315,19 +316,42 @@ def summary(num_classes_hri: int = 10, num_classes_ntu: int = 60) -> str:
     return head + "\n" + "\n".join(rows) + note
 
 
-def main(argv: list[str] | None = None) -> None:
-    """CLI: ``python -m sg.recognition.model --summary``."""
-    parser = argparse.ArgumentParser(description="SocioGesture dual-stream recognizer: architecture summary.")
+def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m sg.recognition.model`` argument parser."""
+    from sg.core.types import ALL_CLASSES
+
+    parser = make_parser("python -m sg.recognition.model", "SocioGesture dual-stream recognizer: architecture summary "
+                                                 "(paper Table 2; docs/protocols.md, P2).")
     parser.add_argument("--summary", action="store_true", help="print parameters and FLOPs (paper Table 2 layout)")
-    parser.add_argument("--classes", type=int, default=10, help="classes of the deployed model (default 10)")
-    parser.add_argument("--ntu-classes", type=int, default=60, help="classes at the NTU setting (default 60)")
+    parser.add_argument("--classes", nargs="+", action=NameList, default=[str(len(ALL_CLASSES))], metavar="NAME",
+                        help="classes of the deployed model, space- or comma-separated, or a count N for the first N "
+                             "of the vocabulary")
+    parser.add_argument("--ntu-classes", type=int, default=60, help="classes at the NTU setting")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: ``python -m sg.recognition.model --summary``."""
+    import sys
+
+    from sg.core.types import ALL_CLASSES
+
+    parser = build_parser()
     args = parser.parse_args(argv)
     if not args.summary:
         parser.print_help()
-        return
+        return 0
+    names = args.classes
+    count = int(names[0]) if len(names) == 1 and names[0].isdigit() else len(names)
+    unknown = [n for n in names if not n.isdigit() and n not in ALL_CLASSES]
+    if unknown or count < 2:
+        print(f"error: --classes {' '.join(names)}: need 2 or more classes of {', '.join(ALL_CLASSES)} (or a count "
+              "N >= 2)", file=sys.stderr)
+        return 2
     torch.set_num_threads(max(1, torch.get_num_threads()))
-    print(summary(args.classes, args.ntu_classes))
+    print(summary(count, args.ntu_classes))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -10,7 +10,8 @@ units the forward/backward runs under bf16 autocast (weights and optimizer stay 
 Deterministic for a seed on one machine: batch order and augmentation are drawn from
 generators seeded by (seed, epoch), so resuming from the last epoch checkpoint reproduces an
 uninterrupted run. The output folder holds ``model.safetensors`` (final), ``last.safetensors``
-+ ``last.optim.safetensors`` (resume point) and ``history.json``.
++ ``last.optim.safetensors`` (resume point), ``history.json`` and, once training is done,
+``training_curves.png`` (loss and accuracy per epoch, ``sg.recognition.plots``).
 
 Calibration: with validation windows, the end of training fits the fused-logit temperature on
 them (``sg.recognition.calibration``; NLL, 15-bin ECE before and after) and stores ``temperature`` and
@@ -34,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sg.core.cli import NameList, auto_threads, make_parser
 from sg.core.io import atomic_write_text
 from sg.core.skeleton import get_layout
 from sg.recognition.checkpoint import CheckpointError, load_checkpoint, load_model, read_metadata, save_checkpoint
@@ -46,6 +48,7 @@ from sg.recognition.windows import WindowDataset, WindowDatasetError
 FINAL_NAME = "model.safetensors"
 LAST_NAME = "last.safetensors"
 OPTIM_NAME = "last.optim.safetensors"
+CURVES_NAME = "training_curves.png"   # loss and accuracy per epoch (sg.recognition.plots), written after training
 
 
 class TrainConfigError(ValueError):
@@ -104,14 +107,6 @@ def bf16_supported() -> bool:
 def use_bf16(precision: str) -> bool:
     """Resolve the precision setting."""
     return precision == "bf16" or (precision == "auto" and bf16_supported())
-
-
-def auto_threads() -> int:
-    """Torch threads for training: 1 when the machine is already loaded (OpenMP threads that
-    compete with other processes spin and run several times slower), else every core."""
-    cores = os.cpu_count() or 1
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-    return 1 if load >= cores - 0.5 else cores
 
 
 def select_classes(dataset: WindowDataset, classes: tuple[str, ...] | None) -> WindowDataset:
@@ -377,6 +372,9 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     model.eval()
     final = out / FINAL_NAME
     save_checkpoint(final, model, final_meta)
+    from sg.recognition.plots import training_curves
+    training_curves(out / CURVES_NAME, history, title=f"{config.mode}: {len(dataset)} training windows, "
+                                                      f"{len(final_meta['classes'])} classes")
     return final
 
 
@@ -394,36 +392,40 @@ def _parse_classes(value: str, dataset: WindowDataset) -> tuple[str, ...] | None
 def build_parser() -> argparse.ArgumentParser:
     """The ``python -m sg.recognition.train`` argument parser."""
     d = TrainConfig()
-    p = argparse.ArgumentParser(prog="python -m sg.recognition.train",
-                                description="Train the SocioGesture dual-stream recognizer on an sg-windows/1 dataset.")
-    p.add_argument("--data", required=True, help="training windows (.npz, format sg-windows/1)")
-    p.add_argument("--out", required=True, help="output folder: model.safetensors, last.* resume point, history.json")
-    p.add_argument("--val", default=None, help="optional held-out windows (.npz) evaluated after every epoch")
+    p = make_parser("python -m sg.recognition.train", "Train the SocioGesture dual-stream recognizer on an sg-windows/1 dataset "
+                                            "(training defaults are the paper's Table 7; docs/protocols.md, P1).")
+    p.add_argument("--data", required=True, default=argparse.SUPPRESS, help="training windows (.npz, format sg-windows/1)")
+    p.add_argument("--out", required=True, default=argparse.SUPPRESS,
+                   help="output folder: model.safetensors, last.* resume point, history.json")
+    p.add_argument("--val", default=None, help="held-out windows (.npz) evaluated after every epoch; unset: none")
     p.add_argument("--val-subjects", default="", help="comma-separated subjects of --data held out for validation")
     p.add_argument("--mode", choices=TRAINING_MODES, default=d.mode,
                    help="standard (clean only), occlusion_aug (+0.5 corrupted view), occlusion_consistency (+KL term)")
-    p.add_argument("--classes", default="", help="class names (comma-separated) or a count N for the first N; default all")
+    p.add_argument("--classes", nargs="+", action=NameList, default=[], metavar="NAME",
+                   help="classes to train, space- or comma-separated, or a count N for the first N of the dataset's "
+                        "classes; unset: all of them")
     p.add_argument("--config", choices=("paper", "small"), default="paper", help="model size (paper: ~1.3 M params)")
-    p.add_argument("--epochs", type=int, default=d.epochs, help=f"epochs (default {d.epochs})")
-    p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"windows per batch (default {d.batch_size})")
-    p.add_argument("--lr", type=float, default=d.lr, help=f"peak learning rate (default {d.lr})")
-    p.add_argument("--momentum", type=float, default=d.momentum, help=f"SGD momentum (default {d.momentum})")
-    p.add_argument("--weight-decay", type=float, default=d.weight_decay, help=f"weight decay (default {d.weight_decay})")
-    p.add_argument("--warmup-epochs", type=int, default=d.warmup_epochs, help=f"linear lr warm-up (default {d.warmup_epochs})")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"seed for init, order and augmentation (default {d.seed})")
+    p.add_argument("--epochs", type=int, default=d.epochs, help="epochs")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="windows per batch")
+    p.add_argument("--lr", type=float, default=d.lr, help="peak learning rate")
+    p.add_argument("--momentum", type=float, default=d.momentum, help="SGD momentum")
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay, help="weight decay")
+    p.add_argument("--warmup-epochs", type=int, default=d.warmup_epochs, help="linear lr warm-up")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed for init, order and augmentation")
     p.add_argument("--freeze-backbone-epochs", type=int, default=0, help="train only the heads for the first N epochs")
     p.add_argument("--init", "--init-from", dest="init_from", default=None, metavar="CHECKPOINT",
                    help="fine-tune: initialise from this checkpoint's weights (same classes; its architecture wins "
-                        "over --config); recorded in the metadata")
+                        "over --config); recorded in the metadata; unset: random initialisation")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                    help="auto: bf16 autocast when the CPU has AMX/AVX512-BF16, else fp32")
     p.add_argument("--threads", type=int, default=0,
-                   help="torch CPU threads; default auto: 1 when the load average already fills the cores "
-                        "(2 competing threads measured 8x slower than 1 on a loaded 2-core machine), else all cores")
+                   help="torch CPU threads (0: automatic, 1 when other processes already fill the cores, else all "
+                        "cores; 2 competing threads measured 8x slower than 1 on a loaded 2-core machine)")
     p.add_argument("--no-resume", action="store_true", help="start over even if --out holds a resume point")
     p.add_argument("--stop-after", type=int, default=None,
-                   help="stop after N more epochs (resume later with the same command); default: train to the end")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or per-epoch lines")
+                   help="stop after N more epochs (resume later with the same command); unset: train to the end")
+    p.add_argument("--no-progress", "--quiet", dest="quiet", action="store_true",
+                   help="no progress bar (and no per-epoch lines)")
     return p
 
 
@@ -446,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
                              momentum=args.momentum, weight_decay=args.weight_decay, warmup_epochs=args.warmup_epochs,
                              seed=args.seed, freeze_backbone_epochs=args.freeze_backbone_epochs,
                              precision=args.precision, threads=args.threads,
-                             classes=_parse_classes(args.classes, dataset), model=model_cfg)
+                             classes=_parse_classes(",".join(args.classes), dataset), model=model_cfg)
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
                      progress=not args.quiet,
                      extra_metadata={"dataset_path": str(args.data),

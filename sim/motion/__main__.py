@@ -50,7 +50,7 @@ def _build(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     files = []
     jobs = [(p, g, k) for p in people for g in args.gestures for k in range(args.takes)]
-    for person, gesture, take in tqdm(jobs, desc=f"pool {args.pool}", unit="take", disable=args.quiet):
+    for person, gesture, take in tqdm(jobs, desc=f"pool {args.pool}", unit="take", disable=args.no_progress):
         rec = perform(person, gesture, take, lead_in_s=args.lead_in, tail_s=args.tail, fps=args.fps)
         path = save_recording(out / person.participant_id / f"{gesture}_t{take:02d}.npz", rec)
         files.append({"path": str(path.relative_to(out)), "participant": person.participant_id, "label": gesture,
@@ -80,7 +80,7 @@ def _separability(args: argparse.Namespace) -> int:
 
     config = SeparabilityConfig(pool=args.pool, takes=args.takes, noise_px=args.noise_px, seed=args.seed,
                                 classes=tuple(args.gestures))
-    text = report(run(config, progress=not args.quiet))
+    text = report(run(config, progress=not args.no_progress))
     print(text)
     if args.out:
         out = Path(args.out)
@@ -92,41 +92,69 @@ def _separability(args: argparse.Namespace) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
+class _Flatten(argparse.Action):
+    """``--gestures wave stop`` and ``--gestures wave,stop`` alike: the lists ``_gestures`` returns, as one list."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, [g for v in values for g in v])
+
+
+GESTURES_HELP = "space- or comma-separated"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of ``python -m sim.motion``."""
-    parser = argparse.ArgumentParser(prog="python -m sim.motion", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="python -m sim.motion", formatter_class=_HelpFormatter,
+                                     description=__doc__ + "\nThe pools and gestures: docs/protocols.md; the "
+                                                 "sg-recording/1 format: docs/architecture.md.\n")
     sub = parser.add_subparsers(dest="command", required=True)
     pools = sorted(POOL_SIZES)
+    defaults = argparse.ArgumentDefaultsHelpFormatter
 
-    build = sub.add_parser("build", help="write the recordings of a participant pool")
-    build.add_argument("--pool", choices=pools, required=True, help="participant pool (docs/protocols.md): lab, adapt or live")
-    build.add_argument("--out", required=True, help="output folder; files go to OUT/<participant>/<gesture>_t<take>.npz")
-    build.add_argument("--takes", type=_positive_int, default=5, help="takes per participant and gesture (default 5)")
-    build.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated gestures (default: all 10)")
-    build.add_argument("--participants", type=_positive_int, default=None, help="pool size override (default: the pool's own size)")
-    build.add_argument("--fps", type=float, default=30.0, help="frame rate of the recordings (default 30)")
-    build.add_argument("--lead-in", type=float, default=1.0, help="idle seconds before each gesture, jittered per take (default 1.0)")
-    build.add_argument("--tail", type=float, default=1.0, help="idle seconds after each gesture, jittered per take (default 1.0)")
-    build.add_argument("--quiet", action="store_true", help="no progress bar")
+    def progress_flags(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--no-progress", action="store_true", help="no progress bar")
+        sp.add_argument("--quiet", dest="no_progress", action="store_true", help=argparse.SUPPRESS)  # older spelling
+
+    build = sub.add_parser("build", help="write the recordings of a participant pool", formatter_class=defaults)
+    build.add_argument("--pool", choices=pools, required=True, default=argparse.SUPPRESS,
+                       help="participant pool (docs/protocols.md): lab, adapt or live")
+    build.add_argument("--out", required=True, default=argparse.SUPPRESS,
+                       help="output folder; files go to OUT/<participant>/<gesture>_t<take>.npz")
+    build.add_argument("--takes", type=_positive_int, default=5, help="takes per participant and gesture")
+    build.add_argument("--gestures", type=_gestures, nargs="+", action=_Flatten, default=list(GESTURES), metavar="NAME",
+                       help=f"gestures to record, {GESTURES_HELP}")
+    build.add_argument("--participants", type=_positive_int, default=None,
+                       help="pool size override; unset: the pool's own size")
+    build.add_argument("--fps", type=float, default=30.0, help="frame rate of the recordings")
+    build.add_argument("--lead-in", type=float, default=1.0, help="idle seconds before each gesture, jittered per take")
+    build.add_argument("--tail", type=float, default=1.0, help="idle seconds after each gesture, jittered per take")
+    progress_flags(build)
     build.set_defaults(func=_build)
 
-    sheet = sub.add_parser("sheet", help="draw a contact sheet PNG of every gesture for a few participants")
-    sheet.add_argument("--out", required=True, help="PNG file to write")
-    sheet.add_argument("--pool", choices=pools, default="lab", help="pool to draw participants from (default lab)")
-    sheet.add_argument("--participants", type=_positive_int, default=4, help="how many participants, as columns (default 4)")
-    sheet.add_argument("--take", type=int, default=0, help="which take to draw (default 0)")
-    sheet.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated gestures, as rows (default: all 10)")
+    sheet = sub.add_parser("sheet", help="draw a contact sheet PNG of every gesture for a few participants",
+                           formatter_class=defaults)
+    sheet.add_argument("--out", required=True, default=argparse.SUPPRESS, help="PNG file to write")
+    sheet.add_argument("--pool", choices=pools, default="lab", help="pool to draw participants from")
+    sheet.add_argument("--participants", type=_positive_int, default=4, help="how many participants, as columns")
+    sheet.add_argument("--take", type=int, default=0, help="which take to draw")
+    sheet.add_argument("--gestures", type=_gestures, nargs="+", action=_Flatten, default=list(GESTURES), metavar="NAME",
+                       help=f"gestures to draw, as rows, {GESTURES_HELP}")
     sheet.set_defaults(func=_sheet)
 
-    sep = sub.add_parser("separability", help="leave-participant-out accuracy of nearest-neighbour and linear baselines")
-    sep.add_argument("--pool", choices=pools, default="lab", help="pool to measure (default lab)")
-    sep.add_argument("--takes", type=_positive_int, default=3, help="takes per participant and gesture (default 3)")
-    sep.add_argument("--noise-px", type=float, default=2.0, help="std of Gaussian keypoint noise, pixels (default 2)")
-    sep.add_argument("--seed", type=int, default=0, help="seed of camera placement and noise (default 0)")
-    sep.add_argument("--gestures", type=_gestures, default=list(GESTURES), help="comma-separated classes (default: all 10)")
-    sep.add_argument("--out", default=None, help="also write the Markdown report to this file")
-    sep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sep = sub.add_parser("separability", help="leave-participant-out accuracy of nearest-neighbour and linear baselines",
+                         formatter_class=defaults)
+    sep.add_argument("--pool", choices=pools, default="lab", help="pool to measure")
+    sep.add_argument("--takes", type=_positive_int, default=3, help="takes per participant and gesture")
+    sep.add_argument("--noise-px", type=float, default=2.0, help="std of Gaussian keypoint noise, pixels")
+    sep.add_argument("--seed", type=int, default=0, help="seed of camera placement and noise")
+    sep.add_argument("--gestures", type=_gestures, nargs="+", action=_Flatten, default=list(GESTURES), metavar="NAME",
+                     help=f"classes to separate, {GESTURES_HELP}")
+    sep.add_argument("--out", default=None, help="also write the Markdown report to this file; unset: print only")
+    progress_flags(sep)
     sep.set_defaults(func=_separability)
     return parser
 

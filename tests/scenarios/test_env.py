@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from scenarios.env import ENV_IDS
 from scenarios.env.greeter_env import action_from_params, params_from_action
 from scenarios.env.observation import BEHAVIORS
 from scenarios.env.replay import TraceReplay
@@ -279,8 +281,47 @@ def test_bad_trace_files_name_the_file_and_field(tmp_path):
         TraceSet(traces.classes, traces.fps, traces.pool, traces.frames, traces.trials, traces.image_size,
                  {"window": 16, "stride": 8}).save(tmp_path / "no_fov.npz")
         TraceSet.load(tmp_path / "no_fov.npz")
-    with pytest.raises(ValueError, match="traces=PATH"):
-        gym.make(GREETER)
+    with pytest.raises(TraceError, match="missing.npz: no such trace file"):
+        gym.make(GREETER, traces=tmp_path / "missing.npz")
+
+
+@pytest.mark.parametrize("env_id", sorted(ENV_IDS))
+def test_gym_make_works_for_every_registered_id_with_no_arguments(env_id):
+    """Plain ``gym.make(id)``: fast mode on the shipped traces, check_env clean, an episode runs."""
+    import scenarios  # noqa: F401  (importing the package registers the ids)
+
+    env = gym.make(env_id)
+    try:
+        assert env.unwrapped.mode == "fast" and env.unwrapped.backend.traces.pool == "lab"
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped)
+            obs, info = env.reset(seed=0)   # through the wrappers gym.make adds (passive checker, order enforcing)
+            assert env.observation_space.contains(obs)
+            terminated = False
+            for _ in range(500):
+                obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+                assert np.isfinite(reward)
+                if terminated or truncated:
+                    break
+            assert terminated
+    finally:
+        env.close()
+
+
+def test_the_shipped_traces_are_a_small_real_recording():
+    from sg.core.assets import DEFAULT_TRACES
+
+    path = Path(DEFAULT_TRACES)
+    assert path.is_file() and path.stat().st_size < 1_000_000
+    assert path.parent.name == "traces" and path.parent.parent.name == "assets"
+    traces = TraceSet.load(path)
+    assert traces.meta["generator"] == "scenarios.env.traces"          # recorded in the MuJoCo world, not synthetic
+    assert traces.meta["sensing"] == "rendered" and traces.pool == "lab"
+    assert set(traces.trials["participant"].tolist()) == {"lab01"}
+    assert sorted(traces.trials["gesture"].tolist()) == sorted(ALL_CLASSES)   # one take per gesture
+    assert not Path(traces.meta["config"]["checkpoint"]).is_absolute()         # no machine's path inside
+    assert "--out assets/traces/lab01.npz" in (path.parent / "README.md").read_text()
 
 
 def test_reward_config_keeps_safety_dominant():

@@ -15,6 +15,7 @@ from typing import Sequence
 
 from sg.adaptation.labeling.base import MIN_CLIP_S, LabelingError, label_store
 from sg.adaptation.segments.store import SegmentRecord, SegmentStore, SegmentStoreError
+from sg.core.cli import NameList
 from sg.core.types import ALL_CLASSES
 
 
@@ -156,19 +157,28 @@ def cmd_review(store: SegmentStore, args: argparse.Namespace) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's default in its help; the description keeps its own line breaks."""
+
+
+CLASSES_HELP = "space- or comma-separated, or a count N for the first N of the vocabulary"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse tree of all subcommands."""
-    p = argparse.ArgumentParser(prog="python -m sg.adaptation.segments", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="python -m sg.adaptation.segments", formatter_class=_HelpFormatter,
+                                description=__doc__ + "\nThe store's format: docs/architecture.md; the loop around "
+                                            "it: docs/protocols.md, P4.\n")
     sub = p.add_subparsers(dest="command", required=True)
 
     def add(name: str, help_: str) -> argparse.ArgumentParser:
-        sp = sub.add_parser(name, help=help_, description=help_)
-        sp.add_argument("--store", required=True, help="segment store folder (holds index.sqlite, clips/, skeletons/)")
+        sp = sub.add_parser(name, help=help_, description=help_, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        sp.add_argument("--store", required=True, default=argparse.SUPPRESS,
+                        help="segment store folder (holds index.sqlite, clips/, skeletons/)")
         return sp
 
     sp = add("list", "list the mined segments with u, its three terms, labels and file health")
-    sp.add_argument("--session", default=None, help="only segments of this deployment session")
+    sp.add_argument("--session", default=None, help="only segments of this deployment session; unset: every session")
     sp.add_argument("--no-verify", action="store_true", help="skip the sha256 check of every clip and skeleton file")
     sp.add_argument("--json", action="store_true", help="print JSON instead of a table")
     sp.set_defaults(func=cmd_list)
@@ -179,9 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_show)
 
     sp = add("export", "write the verified clips as an sg-windows/1 dataset for python -m sg.adaptation.adapt")
-    sp.add_argument("--out", required=True, help="output .npz file (written atomically)")
-    sp.add_argument("--classes", nargs="+", default=list(ALL_CLASSES),
-                    help="class vocabulary of the dataset, in label-index order (default: the 10 expanded classes)")
+    sp.add_argument("--out", required=True, default=argparse.SUPPRESS, help="output .npz file (written atomically)")
+    sp.add_argument("--classes", nargs="+", action=NameList, default=list(ALL_CLASSES), metavar="NAME",
+                    help=f"class vocabulary of the dataset, in label-index order, {CLASSES_HELP}")
     sp.add_argument("--window", type=int, default=16, help="frames per window (paper: 16)")
     sp.add_argument("--stride", type=int, default=8, help="frames between window starts (paper: 8)")
     sp.add_argument("--min-clip-s", type=float, default=MIN_CLIP_S, help="drop clips shorter than this (paper: 3 s)")
@@ -194,22 +204,26 @@ def build_parser() -> argparse.ArgumentParser:
     sp = add("label", "propose single-action clips for unlabelled segments")
     sp.add_argument("--labeler", choices=("cloud", "oracle"), default="cloud",
                     help="cloud: Gemini video model (needs google-genai and an API key); oracle: simulation ground truth")
-    sp.add_argument("--classes", nargs="+", default=list(ALL_CLASSES), help="vocabulary the labeler may use")
+    sp.add_argument("--classes", nargs="+", action=NameList, default=list(ALL_CLASSES), metavar="NAME",
+                    help=f"vocabulary the labeler may use, {CLASSES_HELP}")
     sp.add_argument("--min-clip-s", type=float, default=MIN_CLIP_S, help="clips shorter than this are kept out (paper: 3 s)")
     sp.add_argument("--relabel", action="store_true", help="also relabel segments that already have labels (drops their decisions)")
     sp.add_argument("--model", default="gemini-2.5-flash", help="cloud: model name")
     sp.add_argument("--api-key-env", default="GEMINI_API_KEY", help="cloud: environment variable holding the API key")
-    sp.add_argument("--ground-truth", default=None, help="oracle: sg-ground-truth/1 JSON of the scripted sessions")
+    sp.add_argument("--ground-truth", default=None,
+                    help="oracle: sg-ground-truth/1 JSON of the scripted sessions (unset: none; the oracle needs it)")
     sp.add_argument("--wrong-label-rate", type=float, default=0.056, help="oracle: fraction of wrong labels (paper: 5.6%%)")
     sp.add_argument("--jitter", type=float, default=0.3, help="oracle: std of clip-boundary jitter, seconds")
     sp.add_argument("--seed", type=int, default=0, help="oracle: random seed")
     sp.set_defaults(func=cmd_label)
 
     sp = add("review", "accept, reject or relabel every pending kept clip")
-    sp.add_argument("--classes", nargs="+", default=list(ALL_CLASSES), help="vocabulary offered for relabelling")
-    sp.add_argument("--reviewer", default=None, help="name recorded with each decision (default: the login name)")
+    sp.add_argument("--classes", nargs="+", action=NameList, default=list(ALL_CLASSES), metavar="NAME",
+                    help=f"vocabulary offered for relabelling, {CLASSES_HELP}")
+    sp.add_argument("--reviewer", default=None, help="name recorded with each decision; unset: the login name")
     sp.add_argument("--auto", action="store_true", help="simulation: decide against --ground-truth instead of asking")
-    sp.add_argument("--ground-truth", default=None, help="auto: sg-ground-truth/1 JSON of the scripted sessions")
+    sp.add_argument("--ground-truth", default=None,
+                    help="auto: sg-ground-truth/1 JSON of the scripted sessions (unset: none; --auto needs it)")
     sp.add_argument("--accuracy", type=float, default=1.0, help="auto: probability that the reviewer judges correctly")
     sp.add_argument("--seed", type=int, default=0, help="auto: random seed")
     sp.set_defaults(func=cmd_review)
@@ -219,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
+    classes = getattr(args, "classes", None)
+    if classes and len(classes) == 1 and classes[0].isdigit():
+        args.classes = list(ALL_CLASSES[:int(classes[0])])
     try:
         with SegmentStore(args.store, create=False) as store:
             return args.func(store, args)
