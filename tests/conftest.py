@@ -11,6 +11,20 @@ import pytest  # noqa: E402
 import torch  # noqa: E402
 
 
+def pytest_addoption(parser):
+    parser.addoption("--stress", action="store_true", help="also run the stress tests (volume runs, minutes each)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Stress tests run only with --stress: CI runs their reduced versions, which are ordinary tests."""
+    if config.getoption("--stress"):
+        return
+    skip = pytest.mark.skip(reason="a volume run: pass --stress to run it")
+    for item in items:
+        if "stress" in item.keywords:
+            item.add_marker(skip)
+
+
 @pytest.fixture(scope="session")
 def checkpoint(tmp_path_factory):
     """A randomly initialised small recognizer of the 10 classes (plumbing only; never committed)."""

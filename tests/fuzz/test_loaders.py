@@ -443,7 +443,7 @@ def test_recording_loader_fuzzed(data, recording_spec, folder):
     _check(recording_spec, data.draw(npz_cases(recording_spec)), folder)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @slow(2000)
 @given(data=st.data())
 def test_recording_loader_fuzzed_long(data, recording_spec, folder):
@@ -500,7 +500,7 @@ def test_window_set_loader_fuzzed(data, windows_spec, folder):
     _check(windows_spec, data.draw(npz_cases(windows_spec)), folder)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @slow(2000)
 @given(data=st.data())
 def test_window_set_loader_fuzzed_long(data, windows_spec, folder):
@@ -562,7 +562,7 @@ def test_trace_loader_fuzzed(data, traces_spec, folder):
     _check(traces_spec, data.draw(npz_cases(traces_spec)), folder)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @slow(2000)
 @given(data=st.data())
 def test_trace_loader_fuzzed_long(data, traces_spec, folder):
@@ -724,7 +724,7 @@ def test_checkpoint_loader_fuzzed(data, checkpoint_base, folder):
     _check(_checkpoint_case_spec(checkpoint_base, case), case, folder)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @slow(1500)
 @given(data=st.data())
 def test_checkpoint_loader_fuzzed_long(data, checkpoint_base, folder):
@@ -833,7 +833,7 @@ def test_policy_params_loader_fuzzed(data, params_text, folder):
     _check(_params_spec(), data.draw(params_cases(json.loads(params_text), params_text)), folder)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @slow(3000)
 @given(data=st.data())
 def test_policy_params_loader_fuzzed_long(data, params_text, folder):
@@ -919,7 +919,7 @@ def test_ground_truth_loader_fuzzed(data, ground_truth_text, folder):
     _check(_ground_truth_spec(), data.draw(ground_truth_cases(ground_truth_text)), folder)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @slow(3000)
 @given(data=st.data())
 def test_ground_truth_loader_fuzzed_long(data, ground_truth_text, folder):

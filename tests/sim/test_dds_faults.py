@@ -358,7 +358,7 @@ SLOW_TRIALS = {
 }
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @pytest.mark.parametrize("name", list(SLOW_TRIALS))
 def test_the_base_stops_within_its_lease_under_fault_sweeps(rig, name):
     faults, end, rpc_timeout_s = SLOW_TRIALS[name]
@@ -367,7 +367,7 @@ def test_the_base_stops_within_its_lease_under_fault_sweeps(rig, name):
     _check_trial(report, stats)
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @pytest.mark.parametrize("end", ["halt", "freeze"])
 def test_with_the_1s_rpc_timeout_a_lost_move_stalls_the_backend(rig, end):
     """deploy's own RPC timeout (over_dds' default, 1 s) on a lossy wire: a lost Move holds G1Robot's lock for 1 s,
@@ -585,7 +585,7 @@ def test_deploy_over_a_dead_wire_exits_on_sigint_and_tries_stopmove(rig, deploy_
     assert (folder / "summary.json").is_file() and (folder / "commands.csv").is_file()
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 @pytest.mark.parametrize("faults", [LinkFaults(latency_s=0.15), LinkFaults(latency_s=0.3), LinkFaults(loss=0.3, seed=11),
                                     LinkFaults(loss=0.5, seed=12)],
@@ -618,7 +618,7 @@ def test_deploy_over_a_faulty_wire_stops_on_signal(rig, deploy_inputs, tmp_path,
     assert (folder / "summary.json").is_file()
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 def test_deploy_killed_while_hung_leaves_the_base_stopped(rig, deploy_inputs, tmp_path):
     """SIGSTOP, then SIGKILL: the process dies without ever closing; the lease stopped the base and nothing moves it."""
     with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
@@ -634,7 +634,7 @@ def test_deploy_killed_while_hung_leaves_the_base_stopped(rig, deploy_inputs, tm
     assert report.t_still <= t_dead and report.t_still == hang.t_still
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 def test_deploy_over_dds_double_ctrl_c_still_sends_stopmove(rig, deploy_inputs, tmp_path):
     """An impatient operator: Ctrl-C twice, 50 ms apart, while the base walks."""
     with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:

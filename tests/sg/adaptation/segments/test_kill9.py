@@ -282,7 +282,7 @@ def test_kill9_reduced_loses_nothing_acknowledged(tmp_path):
     print(_report(r))
 
 
-@pytest.mark.slow
+@pytest.mark.stress
 def test_kill9_many_rounds_loses_nothing_acknowledged(tmp_path):
     r = run_kill9(tmp_path / "st", ROUNDS)
     assert r.rounds >= 50 and r.acknowledged > 0 and r.intact == r.acknowledged
