@@ -42,7 +42,7 @@ import numpy as np
 
 from sg.core.assets import DEFAULT_CHECKPOINT
 from sg.core.cli import NameList, make_parser
-from sg.core.io import atomic_output
+from sg.core.io import atomic_output, read_npz_member
 
 FORMAT = "sg-traces/2"
 
@@ -144,15 +144,7 @@ class TraceSet:
 
 
 def _member(z: np.lib.npyio.NpzFile, name: str, path: Path) -> np.ndarray:
-    """One array of a trace file; a member numpy cannot read as a plain array is an error of that field."""
-    try:
-        value = z[name]
-    except Exception as exc:  # object arrays (they need pickle), truncated or corrupt members, impossible shapes
-        raise TraceError(f"{path}: field {name!r} cannot be read ({exc})") from None
-    if not isinstance(value, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
-        raise TraceError(f"{path}: field {name!r} is not a .npy array")
-    return value
-
+    return read_npz_member(z, name, lambda field, problem: TraceError(f"{path}: field {field!r} {problem}"))
 
 def _positive_number(value) -> bool:
     if isinstance(value, bool) or not isinstance(value, (int, float)):

@@ -13,7 +13,9 @@ import os
 import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
+
+import numpy as np
 
 # Every temporary file of an atomic write has this in its name (stores sweep leftovers by it).
 TMP_MARK = ".tmp-"
@@ -111,3 +113,18 @@ def new_run_folder(root: str | os.PathLike, name: str, now: datetime | None = No
         except FileExistsError:
             path = root / f"{name}-{stamp}-{k}"
             k += 1
+
+
+def read_npz_member(npz, name: str, fail: Callable[[str, str], Exception]) -> np.ndarray:
+    """Member ``name`` of an open ``.npz``, or ``fail(field, problem)`` raised when numpy cannot read it as an array.
+
+    Object arrays (they would need pickle), truncated or corrupt members and impossible shapes all
+    become one error of that field; numpy hands back raw bytes for a member that is not ``.npy``.
+    """
+    try:
+        value = npz[name]
+    except Exception as exc:  # noqa: BLE001  (every way a member can be unreadable names the member)
+        raise fail(name, f"cannot be read ({exc})") from None
+    if not isinstance(value, np.ndarray):
+        raise fail(name, "is not a .npy array")
+    return value

@@ -15,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from sg.core.io import atomic_output
+from sg.core.io import atomic_output, read_npz_member
 
 FORMAT = "sg-windows/1"
 NUM_HAND_JOINTS = 42
@@ -41,15 +41,7 @@ def _check_points(source: str, name: str, arr: np.ndarray, ndim: int, last: int)
 
 
 def _member(source: str, npz: np.lib.npyio.NpzFile, name: str) -> np.ndarray:
-    """One array of the file; a member numpy cannot read as a plain array is an error of that field."""
-    try:
-        arr = npz[name]
-    except Exception as exc:  # object arrays (they need pickle), truncated or corrupt members, impossible shapes
-        raise _fail(source, name, f"cannot be read ({exc})") from None
-    if not isinstance(arr, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
-        raise _fail(source, name, "is not a .npy array")
-    return arr
-
+    return read_npz_member(npz, name, lambda field, problem: _fail(source, field, problem))
 
 @dataclass(frozen=True)
 class WindowDataset:

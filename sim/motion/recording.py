@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sg.core import skeleton as sk
-from sg.core.io import atomic_output
+from sg.core.io import atomic_output, read_npz_member
 from sg.core.types import ALL_CLASSES
 
 FORMAT = "sg-recording/1"
@@ -204,15 +204,7 @@ def _scalar_str(data: dict[str, np.ndarray], key: str, source: str) -> str:
 
 
 def _member(data: np.lib.npyio.NpzFile, key: str, source: str) -> np.ndarray:
-    """One array of the file; a member numpy cannot read as a plain array is an error of that field."""
-    try:
-        value = data[key]
-    except Exception as exc:  # object arrays (they need pickle), truncated or corrupt members, impossible shapes
-        raise _fail(source, key, f"cannot be read ({exc})") from None
-    if not isinstance(value, np.ndarray):  # numpy hands back the raw bytes of a member that is not .npy
-        raise _fail(source, key, "is not a .npy array")
-    return value
-
+    return read_npz_member(data, key, lambda field, problem: _fail(source, field, problem))
 
 def load_recording(path: str | os.PathLike) -> Recording:
     """Read and validate an ``sg-recording/1`` file; raise RecordingError naming file and field."""
