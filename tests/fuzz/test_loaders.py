@@ -1013,13 +1013,11 @@ def test_loader_sources_never_unpickle(module):
 
 # --- the segment store: its index and its skeleton files --------------------------------------------------
 #
-# ``sg/adaptation/segments/store.py`` is outside this change, so its known failures are recorded as
-# strict xfails (they turn into errors once fixed, so the marks get removed with the fix).
+# What ``sg-segments`` is handed: a store folder whose index or skeleton files may be damaged.
 
 STORE_FIELDS = frozenset({"schema_version", "segment_id", "format", "body", "hands", "face", "frames_t", "clip_t",
                           "meta", "track_id", "t_start", "t_end", "predictions", "n_frames", "image_w", "image_h",
                           "clip_fps", "u", "u_entropy", "u_disagreement", "u_confidence", "skeleton_file", "clip_file"})
-STORE_BUG = "sg/adaptation/segments/store.py (not changed here) lets this escape or names no field"
 
 
 def _make_store(root: Path) -> Path:
@@ -1077,28 +1075,24 @@ def _index_edit(base: Path, sql: str, *args) -> bytes:
         return path.read_bytes()
 
 
-def _xfail(*values):
-    return pytest.param(*values, marks=pytest.mark.xfail(strict=True, reason=STORE_BUG))
-
-
 _SCHEMA_SQL = "UPDATE store_meta SET value=? WHERE key='schema_version'"
 STORE_INDEX_EDITS = [  # (label, field named, SQL, value); SQL None: whole-file damage
     ("truncated", None, None, None), ("random bytes", None, None, None), ("empty", None, None, None),
     ("schema_version=2", "schema_version", _SCHEMA_SQL, "2"),
     ("schema_version=-1", "schema_version", _SCHEMA_SQL, "-1"),
-    _xfail("schema_version='abc'", "schema_version", _SCHEMA_SQL, "abc"),
-    _xfail("schema_version=1.5", "schema_version", _SCHEMA_SQL, 1.5),
+    pytest.param("schema_version='abc'", "schema_version", _SCHEMA_SQL, "abc"),
+    pytest.param("schema_version=1.5", "schema_version", _SCHEMA_SQL, 1.5),
     ("t_end before t_start", "t_end", "UPDATE segments SET t_end=?", -1e9),
     ("predictions not JSON", "predictions", "UPDATE segments SET predictions=?", "{bad"),
     ("meta not an object", "meta", "UPDATE segments SET meta=?", "[1]"),
     ("segments dropped", "segment_id", "DROP TABLE segments", None),
-    _xfail("skeleton_file outside the store", "skeleton_file", "UPDATE segments SET skeleton_file=?", "../missing.npz"),
-    _xfail("track_id text", "track_id", "UPDATE segments SET track_id=?", "abc"),
-    _xfail("t_start text", "t_start", "UPDATE segments SET t_start=?", "x"),
-    _xfail("predictions a number", "predictions", "UPDATE segments SET predictions=?", "5"),
-    _xfail("n_frames text", "n_frames", "UPDATE segments SET n_frames=?", "x"),
-    _xfail("clip_fps text", "clip_fps", "UPDATE segments SET clip_fps=?", "x"),
-    _xfail("u_entropy blob", "u_entropy", "UPDATE segments SET u_entropy=?", b"\x00\x01"),
+    pytest.param("skeleton_file outside the store", "skeleton_file", "UPDATE segments SET skeleton_file=?", "../missing.npz"),
+    pytest.param("track_id text", "track_id", "UPDATE segments SET track_id=?", "abc"),
+    pytest.param("t_start text", "t_start", "UPDATE segments SET t_start=?", "x"),
+    pytest.param("predictions a number", "predictions", "UPDATE segments SET predictions=?", "5"),
+    pytest.param("n_frames text", "n_frames", "UPDATE segments SET n_frames=?", "x"),
+    pytest.param("clip_fps text", "clip_fps", "UPDATE segments SET clip_fps=?", "x"),
+    pytest.param("u_entropy blob", "u_entropy", "UPDATE segments SET u_entropy=?", b"\x00\x01"),
 ]
 
 
@@ -1117,8 +1111,8 @@ def test_segment_store_index_damage(label, field, sql, value, store_base, folder
 def _skeleton_cases():
     members = ("format", "body", "hands", "face", "frames_t", "clip_t", "meta")
     params = [(k, m) for k in ("string", "nonfinite", "drop", "shape", "member_bytes") for m in members]
-    params += [_xfail("object", m) for m in members] + [_xfail("huge_header", m) for m in ("body", "meta")]
-    params += [_xfail(k, None) for k in ("truncate", "flip", "npy")] + [("pickle", None)]
+    params += [pytest.param("object", m) for m in members] + [pytest.param("huge_header", m) for m in ("body", "meta")]
+    params += [pytest.param(k, None) for k in ("truncate", "flip", "npy")] + [("pickle", None)]
     return params
 
 

@@ -32,7 +32,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
-from sg.core.io import TMP_MARK
+from sg.core.io import TMP_MARK, read_npz_member
 from sg.core.types import LabeledClip, Segment
 
 SEGMENT_FORMAT = "sg-segment/1"
@@ -309,11 +309,15 @@ class SegmentStore:
             row = self._db.execute("SELECT value FROM store_meta WHERE key='schema_version'").fetchone()
         except sqlite3.DatabaseError as e:
             raise SegmentStoreError(f"{self.index_path}: not a readable segment index ({e})") from None
+        if row is None and not create:
+            self._db.close()
+            raise SegmentStoreError(f"{self.index_path}: field schema_version is missing (an empty or foreign file, "
+                                    "not a segment index)")
         if row is None:
             with self._transaction():
                 self._db.execute("INSERT OR IGNORE INTO store_meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-        elif int(row[0]) != SCHEMA_VERSION:
-            raise SegmentStoreError(f"{self.index_path}: field schema_version is {row[0]}, this code reads {SCHEMA_VERSION}")
+        elif str(row[0]) != str(SCHEMA_VERSION):
+            raise SegmentStoreError(f"{self.index_path}: field schema_version is {row[0]!r}, this code reads {SCHEMA_VERSION}")
 
     # --- lifecycle ------------------------------------------------------------------------
 
@@ -429,6 +433,17 @@ class SegmentStore:
     def _row_to_record(self, row: sqlite3.Row | tuple, verify: bool) -> SegmentRecord:
         (sid, session, track_id, t0, t1, created, version, u, ue, ud, uc, preds, n_frames, iw, ih,
          clip_file, clip_bytes, clip_sha, clip_frames, clip_fps, ct0, ct1, skel_file, skel_bytes, skel_sha, meta) = row
+
+        def field(name: str, value, kind):
+            """A column as ``kind``, or an error naming the row and the column (a hand-edited or damaged index)."""
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) if kind is not str else isinstance(value, str)
+            if not ok:
+                raise SegmentStoreError(f"{self.index_path}: segment {sid!r} field {name} is {value!r}, not a {kind.__name__}")
+            return kind(value)
+
+        for name, value in (("clip_file", clip_file), ("skeleton_file", skel_file)):
+            if not isinstance(value, str) or Path(value).name != value or value in ("", ".", ".."):
+                raise SegmentStoreError(f"{self.index_path}: segment {sid!r} field {name} {value!r} is not a file name in the store")
         clip_path, skel_path = self.clips_dir / clip_file, self.skeletons_dir / skel_file
         status = "ok"
         if verify:
@@ -437,14 +452,19 @@ class SegmentStore:
             status = "; ".join(problems) or "ok"
         try:
             meta_d = json.loads(meta)
-            preds_t = tuple(json.loads(preds))
-        except json.JSONDecodeError:
-            meta_d, preds_t, status = {}, (), f"index row {sid}: unreadable JSON in field meta/predictions"
+            preds_t = json.loads(preds)
+        except (json.JSONDecodeError, TypeError, ValueError, RecursionError):
+            meta_d, preds_t, status = {}, [], f"index row {sid}: unreadable JSON in field meta/predictions"
+        if not isinstance(preds_t, list) or not all(isinstance(x, str) for x in preds_t):
+            preds_t, status = [], f"index row {sid}: field predictions is not a list of labels"
         return SegmentRecord(
-            segment_id=sid, session=session, track_id=int(track_id), t_start=float(t0), t_end=float(t1),
-            created_utc=created, model_version=version, u=float(u), u_terms=(float(ue), float(ud), float(uc)),
-            predictions=preds_t, n_frames=int(n_frames), image_size=(int(iw), int(ih)), clip_path=clip_path,
-            clip_frames=int(clip_frames), clip_fps=float(clip_fps), clip_t0=float(ct0), clip_t1=float(ct1),
+            segment_id=sid, session=session, track_id=field("track_id", track_id, int), t_start=field("t_start", t0, float),
+            t_end=field("t_end", t1, float), created_utc=created, model_version=version, u=field("u", u, float),
+            u_terms=(field("u_entropy", ue, float), field("u_disagreement", ud, float), field("u_confidence", uc, float)),
+            predictions=tuple(preds_t), n_frames=field("n_frames", n_frames, int),
+            image_size=(field("image_w", iw, int), field("image_h", ih, int)), clip_path=clip_path,
+            clip_frames=field("clip_frames", clip_frames, int), clip_fps=field("clip_fps", clip_fps, float),
+            clip_t0=field("clip_t0", ct0, float), clip_t1=field("clip_t1", ct1, float),
             skeleton_path=skel_path, meta=meta_d, status=status,
         )
 
@@ -479,12 +499,16 @@ class SegmentStore:
         rec = self.record(segment_id, verify=False)
         path = rec.skeleton_path
         try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
+            z = np.load(path, allow_pickle=False)
         except FileNotFoundError:
             raise SegmentStoreError(f"{path}: skeleton file is missing") from None
-        except (OSError, ValueError, EOFError) as e:
+        except Exception as e:  # noqa: BLE001  (zip and format errors of every kind are the file's)
             raise SegmentStoreError(f"{path}: skeleton file is unreadable ({e})") from None
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise SegmentStoreError(f"{path}: skeleton file is unreadable (a single .npy array, not an .npz)")
+        with z:
+            data = {k: read_npz_member(z, k, lambda f, problem: SegmentStoreError(f"{path}: field {f} {problem}"))
+                    for k in z.files}
         for key in ("format", "body", "hands", "face", "frames_t", "clip_t", "meta"):
             if key not in data:
                 raise SegmentStoreError(f"{path}: field {key} is missing")
