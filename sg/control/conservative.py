@@ -6,7 +6,8 @@ Rules (paper §3.2, Table 7; docs/protocols.md, "Controller rules"):
 - an approach never ends closer than 1.0 m, and never starts while stop is in force;
 - idle and scratch_head engage only a person whose face is present, and (beyond the paper) only
   after ``engage_dwell_s`` (3.5 s) of continuous facing non-interaction (from the first confident
-  reading; every reading since has a face-gated top class, the last one confident): a person who
+  reading; every reading since has a face-gated top class, the last one confident, and none came
+  more than ``dwell_gap_s`` after the one before): a person who
   idles before gesturing (every live trial starts with a lead-in of up to 3 s, as people wait for
   their cue) is not walked up to before the gesture comes. ``policies/params/paper.json`` keeps
   the paper's rule (no dwell);
@@ -53,6 +54,7 @@ class ConservativeParams:
     face_gated_classes: tuple[str, ...] = _FACE_GATED_DEFAULT  # act on these only when the face is present
     smoothing_windows: int = 1                  # mean of the last n predictions per track; 1 = off (paper)
     engage_dwell_s: float = 3.5                 # face-gated classes act after this long of continuous confident, facing evidence; 0 = paper
+    dwell_gap_s: float = 1.5                    # readings further apart than this (about 6 strides) are not continuous: the dwell restarts
     stop_memory_s: float = 3.0                  # no approach starts this long after any confident stop
     visible_within_s: float = 0.5               # a person counts as in view if seen this recently
     proximity_halt_m: float = 0.9               # HALT base motion if anyone is measured closer than this
@@ -77,6 +79,7 @@ class ConservativeParams:
         _check_number("approach_stop_distance_m", self.approach_stop_distance_m, low=SOCIAL_DISTANCE_M)
         _check_number("stop_memory_s", self.stop_memory_s, low=0.0)
         _check_number("engage_dwell_s", self.engage_dwell_s, low=0.0)
+        _check_number("dwell_gap_s", self.dwell_gap_s, low=0.0)
         _check_number("visible_within_s", self.visible_within_s, low=0.0)
         _check_number("proximity_halt_m", self.proximity_halt_m, low=0.0)
         if self.proximity_halt_m > self.approach_stop_distance_m:
@@ -235,9 +238,14 @@ class ConservativePolicy:
         for p in obs.people:
             self._last_seen[p.track_id] = max(self._last_seen.get(p.track_id, float("-inf")), float(p.last_seen))
             pred = p.prediction
-            if pred is None or not pred.t > self._last_pred_t.get(p.track_id, float("-inf")):
+            previous_t = self._last_pred_t.get(p.track_id, float("-inf"))
+            if pred is None or not pred.t > previous_t:
                 continue
             self._last_pred_t[p.track_id] = float(pred.t)
+            if float(pred.t) - previous_t > self.params.dwell_gap_s:
+                # No reading for a while (a blind spell): whatever the person did then is unknown, so
+                # the non-interaction the dwell counts is not continuous; it starts again.
+                self._engage_since.pop(p.track_id, None)
             probs = np.asarray(pred.fused, dtype=np.float64)
             if probs.ndim != 1 or probs.shape[0] != len(pred.classes) or not np.all(np.isfinite(probs)):
                 continue  # a malformed prediction is never acted on

@@ -490,3 +490,21 @@ def test_the_stream_checker_catches_a_policy_that_approaches_on_stop():
 def test_decisions_do_not_depend_on_u(steps, u):
     params = ConservativeParams()
     assert _run_stream(params, steps, u_override=0.0) == _run_stream(params, steps, u_override=u)
+
+
+def test_a_blind_spell_restarts_the_engage_dwell():
+    """Idling seen for 1 s, then 3 s without any reading (the person may have gestured stop), then idling:
+    the dwell counts from the first reading after the gap, not from before it."""
+    policy = ConservativePolicy(ConservativeParams())   # engage_dwell_s 3.5, dwell_gap_s 1.5
+    stride = 8 / 30
+    acted = []
+    times = [k * stride for k in range(5)] + [5.0 + k * stride for k in range(20)]
+    for t in times:
+        cmd = policy.decide(_obs(t, [_person(0, _pred(0, "idle", 0.9, t))]), t)
+        if cmd is not None:
+            acted.append((round(t, 2), cmd.behavior))
+    assert acted and acted[0][0] >= 5.0 + 3.5 - 1e-6, acted
+    unbroken = ConservativePolicy(ConservativeParams())
+    first = next(t for t in (k * stride for k in range(40))
+                 if unbroken.decide(_obs(t, [_person(0, _pred(0, "idle", 0.9, t))]), t) is not None)
+    assert first == pytest.approx(14 * stride)          # without a gap: the first reading 3.5 s after the first
