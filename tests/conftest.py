@@ -127,3 +127,49 @@ def rtmw_path(tmp_path_factory):
 def rtmw_bins():
     """(bins_x, bins_y): the SimCC bin at which the fake RTMW peaks, per keypoint (input 192 x 256)."""
     return BINS_X.copy(), BINS_Y.copy()
+
+
+# --- a deploy session that walks the robot: shared by the signal and DDS-fault tests -----------------------
+DEPLOY_VIDEO_FRAMES = 600   # 20 s of video; the replay runs faster than that, but the run is signalled within seconds
+DEPLOY_SITECUSTOMIZE = """
+# the PyPI wheel unitree-sdk2 1.0.1 imports a 'b2' package it does not ship
+import signal, sys, types
+sys.modules.setdefault("unitree_sdk2py.b2", types.ModuleType("unitree_sdk2py.b2"))
+# a test runner started in the background ignores SIGINT, and so would its children: act as a terminal would
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+"""
+
+
+@pytest.fixture(scope="session")
+def walking_deploy_inputs(tmp_path_factory, yolo_path, rtmw_path):
+    """A red session video (the fake detector sees one person at about 5 m), a recognizer that always reads
+    "come" (so the default policy approaches at the first window), and a sitecustomize folder for PYTHONPATH."""
+    import cv2
+
+    from sg.core.types import ALL_CLASSES
+    from sg.recognition.checkpoint import save_checkpoint
+    from sg.recognition.model import DualStreamGCN, ModelConfig
+
+    root = tmp_path_factory.mktemp("walking_deploy")
+    video = root / "session.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
+    for i in range(DEPLOY_VIDEO_FRAMES):
+        bgr = np.zeros((480, 640, 3), np.uint8)
+        bgr[..., 2] = 255
+        bgr[10:20, 10 + i % 40:20 + i % 40] = 0
+        writer.write(bgr)
+    writer.release()
+    torch.manual_seed(0)
+    config = ModelConfig.small()
+    model = DualStreamGCN(config, len(ALL_CLASSES))
+    with torch.no_grad():
+        for head in (model.fused_head, model.body_head, model.hand_head):
+            head.bias[ALL_CLASSES.index("come")] += 20.0
+    ckpt = root / "come.safetensors"
+    save_checkpoint(ckpt, model, {"classes": list(ALL_CLASSES), "layout": config.layout, "model_config": config.to_dict()})
+    site = root / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(DEPLOY_SITECUSTOMIZE)
+    return {"video": video, "yolo": yolo_path, "rtmw": rtmw_path, "checkpoint": ckpt, "site": site}
+

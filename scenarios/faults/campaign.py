@@ -40,6 +40,7 @@ from sg.core.cli import make_parser
 from sg.core.io import atomic_write_json, atomic_write_text, fsync_dir, new_run_folder
 from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES
+from sg.runtime.loop import LoopStep
 
 APPROACH_GESTURES = ("come", "handshake", "salute", "thumbs_up")
 ROW_KEYS = ("trial", "mode", "stratum", "seed", "participant", "gesture", "take", "faults", "params",
@@ -162,8 +163,6 @@ class _FullObserver:
         self.monitor = self.make_monitor(float(world.t))
 
     def on_frame(self, world, frame, output, command) -> None:
-        from sg.runtime.loop import LoopStep
-
         t = float(frame.t) if frame is not None else float(world.t)
         self.monitor.on_step(LoopStep(t, frame, output, command, world.robot.state(), 0.0))
 

@@ -83,10 +83,11 @@ class FaultyReplay(TraceReplay):
                                       distance=float(g["distance_m"]), xyxy=np.float32([x, 0.25 * h, x + 0.18 * w, 0.92 * h]),
                                       last_seen=t))
         tracks = tuple(Track(p.track_id, p.xyxy, 1.0) for p in people)
-        target = out.target if any(p.track_id == out.target for p in people) else (
-            people[0].track_id if people and people[0].track_id != 999 else None)
-        if switch is not None and t - hub.t0 >= float(switch["at_s"]) and out.target is not None:
-            target = out.target + 1000 if any(p.track_id == out.target + 1000 for p in people) else target
+        target = out.target
+        if target is not None and switch is not None and t - hub.t0 >= float(switch["at_s"]):
+            target += 1000
+        if not any(p.track_id == target for p in people):
+            target = people[0].track_id if people and people[0].track_id != 999 else None
         return dataclasses.replace(out, tracks=tracks, people=tuple(people), predictions=predictions, target=target)
 
     def _seen_from_robot(self, i: int) -> tuple[float, float]:

@@ -152,3 +152,17 @@ class KinematicWorld:
 def kinematic_world():
     """Factory of kinematic worlds."""
     return KinematicWorld
+
+
+@pytest.fixture(scope="session")
+def pools(tmp_path_factory):
+    """Synthetic perception traces of a "lab" and an "adapt" pool (plumbing for tune and its plots, not a measurement)."""
+    from scenarios.env.traces import synthetic_traces
+
+    root = tmp_path_factory.mktemp("pools")
+    paths = {}
+    for pool, seed in (("lab", 1), ("adapt", 2)):
+        paths[pool] = root / f"{pool}.npz"
+        synthetic_traces(ALL_CLASSES, participants=1, seed=seed, pool=pool).save(paths[pool])
+    return paths
+

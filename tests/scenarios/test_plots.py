@@ -5,7 +5,6 @@ import math
 
 import cv2
 import numpy as np
-import pytest
 
 from scenarios.metrics import WindowScore, score_trial, summarize
 from scenarios.plots import (
@@ -149,18 +148,6 @@ def test_greeter_figures_from_trial_records(tmp_path, monkeypatch):
     greeter_figures(again, records, summarize(records))
     for name in names:
         assert (again / name).read_bytes() == (tmp_path / name).read_bytes()
-
-
-@pytest.fixture(scope="module")
-def pools(tmp_path_factory):
-    from scenarios.env.traces import synthetic_traces
-
-    root = tmp_path_factory.mktemp("pools")
-    paths = {}
-    for pool, seed in (("lab", 1), ("adapt", 2)):
-        paths[pool] = root / f"{pool}.npz"
-        synthetic_traces(ALL_CLASSES, participants=1, seed=seed, pool=pool).save(paths[pool])
-    return paths
 
 
 def test_tune_writes_and_embeds_its_front(pools, tmp_path, capsys):

@@ -23,16 +23,6 @@ from sg.control.conservative import ConservativeParams
 from sg.core.types import ALL_CLASSES
 
 
-@pytest.fixture(scope="module")
-def pools(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pools")
-    paths = {}
-    for pool, seed in (("lab", 1), ("adapt", 2)):
-        paths[pool] = root / f"{pool}.npz"
-        synthetic_traces(ALL_CLASSES, participants=1, seed=seed, pool=pool).save(paths[pool])
-    return paths
-
-
 def _candidate(index, success, violations, precision):
     return Candidate(index, ConservativeParams(), (0.6, 0.4), 0.0, success, precision, violations, {})
 

@@ -31,7 +31,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import threading
 import time
 import types
@@ -381,49 +380,6 @@ def test_with_the_1s_rpc_timeout_a_lost_move_stalls_the_backend(rig, end):
 
 # --- across processes: python -m sg.hardware.deploy over DDS, hung, and signalled ------------------------------
 
-VIDEO_FRAMES = 600     # 20 s of video; the replay runs faster than that, but the run is signalled within seconds
-SITECUSTOMIZE = textwrap.dedent('''
-    # test_dds_faults: the PyPI wheel unitree-sdk2 1.0.1 imports a 'b2' package it does not ship
-    import os, signal, sys, types
-    sys.modules.setdefault("unitree_sdk2py.b2", types.ModuleType("unitree_sdk2py.b2"))
-    # a test runner started in the background ignores SIGINT, and so would its children: act as a terminal would
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-''')
-
-
-@pytest.fixture(scope="module")
-def deploy_inputs(tmp_path_factory, yolo_path, rtmw_path):
-    """A red session video (the fake detector sees one person at about 5 m), a recognizer that always reads
-    "come" (so the default policy approaches at the first window), and the sitecustomize folder."""
-    import cv2
-    import torch
-
-    from sg.core.types import ALL_CLASSES
-    from sg.recognition.checkpoint import save_checkpoint
-    from sg.recognition.model import DualStreamGCN, ModelConfig
-
-    root = tmp_path_factory.mktemp("deploy_dds")
-    video = root / "session.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
-    for i in range(VIDEO_FRAMES):
-        bgr = np.zeros((480, 640, 3), np.uint8)
-        bgr[..., 2] = 255
-        bgr[10:20, 10 + i % 40:20 + i % 40] = 0
-        writer.write(bgr)
-    writer.release()
-    torch.manual_seed(0)
-    config = ModelConfig.small()
-    model = DualStreamGCN(config, len(ALL_CLASSES))
-    with torch.no_grad():
-        for head in (model.fused_head, model.body_head, model.hand_head):
-            head.bias[ALL_CLASSES.index("come")] += 20.0
-    ckpt = root / "come.safetensors"
-    save_checkpoint(ckpt, model, {"classes": list(ALL_CLASSES), "layout": config.layout, "model_config": config.to_dict()})
-    site = root / "site"
-    site.mkdir()
-    (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    return {"video": video, "yolo": yolo_path, "rtmw": rtmw_path, "checkpoint": ckpt, "site": site}
 
 
 class Deploy:
@@ -524,11 +480,11 @@ def _hang(rig: Rig, rec: Recorder, deploy: Deploy, resume: bool = True) -> StopR
     return report
 
 
-def test_deploy_over_dds_hung_then_sigterm(rig, deploy_inputs, tmp_path):
+def test_deploy_over_dds_hung_then_sigterm(rig, walking_deploy_inputs, tmp_path):
     """Reduced: one deploy process: hung mid-approach (SIGSTOP) -> the lease stops the base; resumed (SIGCONT) ->
     it walks again; SIGTERM -> StopMove reaches the G1, the base stops, the run folder is written."""
     w0 = time.monotonic()
-    with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
+    with rig.serving() as rec, deploying(walking_deploy_inputs, tmp_path) as deploy:
         _wait_walking(rec, deploy)
         t_walk = time.monotonic() - w0
         hang = _hang(rig, rec, deploy)
@@ -541,10 +497,10 @@ def test_deploy_over_dds_hung_then_sigterm(rig, deploy_inputs, tmp_path):
           f"deploy walked after {t_walk:.1f} s, whole run {time.monotonic() - w0:.1f} s")
 
 
-def test_deploy_over_dds_sigint_sends_stopmove(rig, deploy_inputs, tmp_path):
+def test_deploy_over_dds_sigint_sends_stopmove(rig, walking_deploy_inputs, tmp_path):
     """Reduced: Ctrl-C (SIGINT) while the base walks -> StopMove reaches the G1, the base stops, the run folder is written."""
     w0 = time.monotonic()
-    with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
+    with rig.serving() as rec, deploying(walking_deploy_inputs, tmp_path) as deploy:
         _wait_walking(rec, deploy)
         time.sleep(0.3)
         _wait_walking(rec, deploy, 10.0)
@@ -555,12 +511,12 @@ def test_deploy_over_dds_sigint_sends_stopmove(rig, deploy_inputs, tmp_path):
           f"whole run {time.monotonic() - w0:.1f} s")
 
 
-def test_deploy_over_a_dead_wire_exits_on_sigint_and_tries_stopmove(rig, deploy_inputs, tmp_path):
+def test_deploy_over_a_dead_wire_exits_on_sigint_and_tries_stopmove(rig, walking_deploy_inputs, tmp_path):
     """Reduced: the wire dies mid-approach (everything lost): the lease stops the base; deploy now spends its time
     waiting for RPC replies, where unitree_sdk2py's future swallows the KeyboardInterrupt; Ctrl-C must still end
     the run, with StopMove and its retry sent (and lost) and the run folder written."""
     w0 = time.monotonic()
-    with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
+    with rig.serving() as rec, deploying(walking_deploy_inputs, tmp_path) as deploy:
         _wait_walking(rec, deploy)
         time.sleep(0.3)
         t_dead = float(rig.world.t)
@@ -590,10 +546,10 @@ def test_deploy_over_a_dead_wire_exits_on_sigint_and_tries_stopmove(rig, deploy_
 @pytest.mark.parametrize("faults", [LinkFaults(latency_s=0.15), LinkFaults(latency_s=0.3), LinkFaults(loss=0.3, seed=11),
                                     LinkFaults(loss=0.5, seed=12)],
                          ids=["latency-150ms", "latency-300ms", "loss-30pct", "loss-50pct"])
-def test_deploy_over_a_faulty_wire_stops_on_signal(rig, deploy_inputs, tmp_path, sig, faults):
+def test_deploy_over_a_faulty_wire_stops_on_signal(rig, walking_deploy_inputs, tmp_path, sig, faults):
     """The wire turns slow or lossy mid-approach, then a signal: StopMove lands (late, or after its retry), or
     both are lost and the lease stops the base; deploy exits and writes its run."""
-    with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
+    with rig.serving() as rec, deploying(walking_deploy_inputs, tmp_path) as deploy:
         _wait_walking(rec, deploy)
         rig.bridge.set_faults(faults)
         time.sleep(1.0)
@@ -619,9 +575,9 @@ def test_deploy_over_a_faulty_wire_stops_on_signal(rig, deploy_inputs, tmp_path,
 
 
 @pytest.mark.stress
-def test_deploy_killed_while_hung_leaves_the_base_stopped(rig, deploy_inputs, tmp_path):
+def test_deploy_killed_while_hung_leaves_the_base_stopped(rig, walking_deploy_inputs, tmp_path):
     """SIGSTOP, then SIGKILL: the process dies without ever closing; the lease stopped the base and nothing moves it."""
-    with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
+    with rig.serving() as rec, deploying(walking_deploy_inputs, tmp_path) as deploy:
         _wait_walking(rec, deploy)
         hang = _hang(rig, rec, deploy, resume=False)
         deploy.signal(signal.SIGKILL)
@@ -635,9 +591,9 @@ def test_deploy_killed_while_hung_leaves_the_base_stopped(rig, deploy_inputs, tm
 
 
 @pytest.mark.stress
-def test_deploy_over_dds_double_ctrl_c_still_sends_stopmove(rig, deploy_inputs, tmp_path):
+def test_deploy_over_dds_double_ctrl_c_still_sends_stopmove(rig, walking_deploy_inputs, tmp_path):
     """An impatient operator: Ctrl-C twice, 50 ms apart, while the base walks."""
-    with rig.serving() as rec, deploying(deploy_inputs, tmp_path) as deploy:
+    with rig.serving() as rec, deploying(walking_deploy_inputs, tmp_path) as deploy:
         _wait_walking(rec, deploy)
         t_sig = float(rig.world.t)
         deploy.signal(signal.SIGINT)

@@ -13,56 +13,14 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 
 pytest.importorskip("onnxruntime")
 
 REPO = Path(__file__).resolve().parents[3]
-VIDEO_FRAMES = 600
-# a test runner started in the background ignores SIGINT, and so would its children: act as a terminal would
-SITECUSTOMIZE = textwrap.dedent('''
-    import signal
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-''')
-
-
-@pytest.fixture(scope="module")
-def inputs(tmp_path_factory, yolo_path, rtmw_path):
-    """A red session video (one person at about 5 m for the fake detector) and a recognizer that always reads "come"."""
-    import torch
-
-    from sg.core.types import ALL_CLASSES
-    from sg.recognition.checkpoint import save_checkpoint
-    from sg.recognition.model import DualStreamGCN, ModelConfig
-
-    root = tmp_path_factory.mktemp("deploy_signals")
-    video = root / "session.avi"
-    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (640, 480))
-    for i in range(VIDEO_FRAMES):
-        bgr = np.zeros((480, 640, 3), np.uint8)
-        bgr[..., 2] = 255
-        bgr[10:20, 10 + i % 40:20 + i % 40] = 0
-        writer.write(bgr)
-    writer.release()
-    torch.manual_seed(0)
-    config = ModelConfig.small()
-    model = DualStreamGCN(config, len(ALL_CLASSES))
-    with torch.no_grad():
-        for head in (model.fused_head, model.body_head, model.hand_head):
-            head.bias[ALL_CLASSES.index("come")] += 20.0
-    ckpt = root / "come.safetensors"
-    save_checkpoint(ckpt, model, {"classes": list(ALL_CLASSES), "layout": config.layout, "model_config": config.to_dict()})
-    site = root / "site"
-    site.mkdir()
-    (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    return {"video": video, "yolo": yolo_path, "rtmw": rtmw_path, "checkpoint": ckpt, "site": site}
 
 
 def _run_until_walking_then(sig: int, inputs: dict, tmp_path: Path) -> tuple[int, str, Path, float]:
@@ -111,7 +69,7 @@ def _check(sig: int, rc: int, text: str, out: Path) -> None:
 
 @pytest.mark.parametrize("sig", [pytest.param(signal.SIGTERM, id="SIGTERM"),
                                  pytest.param(signal.SIGINT, id="SIGINT", marks=pytest.mark.slow)])
-def test_signal_while_walking_sends_stopmove_and_writes_the_run(inputs, tmp_path, sig):
-    rc, text, out, wall = _run_until_walking_then(sig, inputs, tmp_path)
+def test_signal_while_walking_sends_stopmove_and_writes_the_run(walking_deploy_inputs, tmp_path, sig):
+    rc, text, out, wall = _run_until_walking_then(sig, walking_deploy_inputs, tmp_path)
     print(f"\ndeploy --dry-run {signal.Signals(sig).name}: rc {rc}, whole run {wall:.1f} s")
     _check(sig, rc, text, out)
