@@ -69,6 +69,7 @@ class TrainConfig:
     seed: int = 42
     freeze_backbone_epochs: int = 0          # train only the heads for the first N epochs
     precision: str = "auto"                  # "auto" | "bf16" | "fp32"
+    device: str = "auto"                     # "auto" (CUDA when present, else CPU) | "cpu" | "cuda"
     threads: int = 0                         # torch threads; 0 = auto (1 on a loaded machine, else torch's default)
     classes: tuple[str, ...] | None = None   # train on these classes only (dataset order kept)
     model: ModelConfig = field(default_factory=ModelConfig.paper)
@@ -81,6 +82,8 @@ class TrainConfig:
             raise TrainConfigError(f"TrainConfig.mode: {self.mode!r} is not one of {list(TRAINING_MODES)}")
         if self.precision not in ("auto", "bf16", "fp32"):
             raise TrainConfigError(f"TrainConfig.precision: {self.precision!r} is not auto, bf16 or fp32")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise TrainConfigError(f"TrainConfig.device: {self.device!r} is not auto, cpu or cuda")
         for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise TrainConfigError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -95,6 +98,14 @@ class TrainConfig:
         return d
 
 
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when a GPU is visible, else CPU; ``cuda`` without a GPU is an error."""
+    if name == "cuda" and not torch.cuda.is_available():
+        raise TrainConfigError("TrainConfig.device: 'cuda' requested but torch sees no CUDA device "
+                               f"(torch {torch.__version__}, built for CUDA {torch.version.cuda})")
+    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
+
+
 def bf16_supported() -> bool:
     """Whether this CPU has bf16 matrix units (AMX or AVX512-BF16) that make autocast pay off."""
     try:
@@ -104,8 +115,10 @@ def bf16_supported() -> bool:
     return " amx_bf16" in flags or " avx512_bf16" in flags
 
 
-def use_bf16(precision: str) -> bool:
-    """Resolve the precision setting."""
+def use_bf16(precision: str, device: torch.device = torch.device("cpu")) -> bool:
+    """Resolve the precision setting (auto: bf16 on a bf16-capable GPU or an AMX / AVX512-BF16 CPU)."""
+    if device.type == "cuda":
+        return precision == "bf16" or (precision == "auto" and torch.cuda.is_bf16_supported())
     return precision == "bf16" or (precision == "auto" and bf16_supported())
 
 
@@ -190,20 +203,22 @@ def _load_optimizer(path: Path, model: DualStreamGCN, optimizer: torch.optim.SGD
         name = key.removeprefix("momentum/")
         if name not in params:
             raise CheckpointError(f"{path}: momentum buffer for unknown parameter {name!r}")
-        optimizer.state[params[name]]["momentum_buffer"] = buf.clone()
+        optimizer.state[params[name]]["momentum_buffer"] = buf.to(params[name].device, copy=True)
 
 
 def evaluate_prepared(model: DualStreamGCN, data: Prepared, layout, features: FeatureConfig, batch_size: int = 256,
                       bf16: bool = False) -> float:
-    """Top-1 fused accuracy on a prepared (clean) dataset."""
+    """Top-1 fused accuracy on a prepared (clean) dataset, on the model's device."""
     was = model.training
     model.eval()
     correct = 0
-    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    device = next(model.parameters()).device
+    with torch.inference_mode(), torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
         for s in range(0, len(data), batch_size):
             sl = slice(s, s + batch_size)
             feats = derive_channels(data.body[sl], data.hands[sl], data.face[sl], layout, features)
-            correct += int((model(*feats)[0].argmax(-1) == data.label[sl]).sum())
+            logits = model(*(f.to(device) for f in feats))[0]
+            correct += int((logits.argmax(-1).cpu() == data.label[sl]).sum())
     model.train(was)
     return correct / max(1, len(data))
 
@@ -260,7 +275,9 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
         raise TrainConfigError(f"dataset field 'body' has {dataset.body.shape[2]} joints, layout {layout.name!r} "
                                f"needs {layout.body.num_joints}")
 
-    bf16 = use_bf16(config.precision)
+    device = resolve_device(config.device)
+    bf16 = use_bf16(config.precision, device)
+    model.to(device)
     optimizer = torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum,
                                 weight_decay=config.weight_decay)
     data = Prepared(dataset, config.features)
@@ -276,6 +293,7 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
         "train_config": config.to_dict(), "dataset_sha256": dataset.sha256(), "dataset_size": n,
         "image_size": list(dataset.image_size), "command": " ".join(shlex.quote(a) for a in sys.argv),
         "torch": torch.__version__, "precision": "bf16" if bf16 else "fp32", "threads": torch.get_num_threads(),
+        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
     }
     if dataset.meta.get("source"):
         base_meta["dataset_source"] = dataset.meta["source"]
@@ -293,13 +311,14 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     last = out / LAST_NAME
     if resume and last.exists():
         meta = read_metadata(last)
-        same_config = ({k: v for k, v in meta.get("train_config", {}).items() if k != "threads"}
-                       == {k: v for k, v in base_meta["train_config"].items() if k != "threads"})
+        # Threads and device change the speed, not the run: a resume may use other ones.
+        same_config = ({k: v for k, v in meta.get("train_config", {}).items() if k not in ("threads", "device")}
+                       == {k: v for k, v in base_meta["train_config"].items() if k not in ("threads", "device")})
         if meta.get("dataset_sha256") != base_meta["dataset_sha256"] or not same_config:
             raise TrainConfigError(f"{last}: resume point was written for another dataset or config; "
                                    f"use a new output folder or --no-resume")
         state, meta = load_checkpoint(last, layout.name)
-        model.load_state_dict(state)
+        model.load_state_dict({k: v.to(device) for k, v in state.items()})
         _load_optimizer(out / OPTIM_NAME, model, optimizer)
         history = list(meta.get("history", []))
         start_epoch = int(meta["epochs_done"])
@@ -320,10 +339,10 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
             for g in optimizer.param_groups:
                 g["lr"] = lr_at(epoch * steps_per_epoch + it, steps_per_epoch, config)
             idx = order[it * bs:(it + 1) * bs]
-            feats, b = training_views(data, idx, config, gen, layout, with_occ)
-            y = data.label[idx]
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                fused, body_l, hand_l = model(*feats)
+            feats, b = training_views(data, idx, config, gen, layout, with_occ)   # on the CPU: same draws anywhere
+            y = data.label[idx].to(device)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+                fused, body_l, hand_l = model(*(f.to(device, non_blocking=True) for f in feats))
             clean = (fused[:b], body_l[:b], hand_l[:b])
             occ = (fused[b:], body_l[b:], hand_l[b:]) if with_occ else None
             loss, parts = total_loss(config.mode, clean, occ, y, epoch, config.loss)
@@ -333,7 +352,7 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
             loss.backward()
             optimizer.step()
             sums["loss"] += parts["total"] * b
-            sums["correct"] += int((clean[0].argmax(-1) == y).sum())
+            sums["correct"] += int((clean[0].argmax(-1) == y).sum())   # one host sync per step
             sums["seen"] += b
             if progress:
                 bar.set_postfix(loss=f"{sums['loss'] / sums['seen']:.3f}", acc=f"{sums['correct'] / sums['seen']:.3f}")
@@ -359,6 +378,7 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     if end_epoch < config.epochs:
         return last
     final_meta = dict(base_meta, history=history, epochs_done=config.epochs)
+    model.cpu()                                    # calibration and the saved model run on the CPU
     if val_data is not None:
         final_meta["val_acc"] = evaluate_prepared(model, val_data, layout, config.features, bf16=bf16)
         from sg.recognition.calibration import calibrate_model
@@ -418,6 +438,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "over --config); recorded in the metadata; unset: random initialisation")
     p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                    help="auto: bf16 autocast when the CPU has AMX/AVX512-BF16, else fp32")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=d.device,
+                   help="auto: the GPU when torch sees CUDA, else the CPU")
     p.add_argument("--threads", type=int, default=0,
                    help="torch CPU threads (0: automatic, 1 when other processes already fill the cores, else all "
                         "cores; 2 competing threads measured 8x slower than 1 on a loaded 2-core machine)")
@@ -447,7 +469,7 @@ def main(argv: list[str] | None = None) -> int:
         config = TrainConfig(mode=args.mode, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                              momentum=args.momentum, weight_decay=args.weight_decay, warmup_epochs=args.warmup_epochs,
                              seed=args.seed, freeze_backbone_epochs=args.freeze_backbone_epochs,
-                             precision=args.precision, threads=args.threads,
+                             precision=args.precision, device=args.device, threads=args.threads,
                              classes=_parse_classes(",".join(args.classes), dataset), model=model_cfg)
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
                      progress=not args.quiet,
