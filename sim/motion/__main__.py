@@ -1,9 +1,13 @@
-"""Command line: ``python -m sim.motion {build, sheet, separability}``.
+"""Command line: ``python -m sim.motion {build, sheet, separability, import}``.
 
 - ``build --pool lab --out DIR``: write every take of a participant pool as sg-recording/1 files
   (DIR/<participant>/<gesture>_t<take>.npz) plus DIR/manifest.json;
 - ``sheet --out FILE.png``: a contact sheet of every gesture for a few participants;
-- ``separability``: how well simple classifiers separate the gestures across participants.
+- ``separability``: how well simple classifiers separate the gestures across participants;
+- ``import FILE... --label L --participant P --out DIR``: convert other people's recorded motion
+  (BVH, COCO-WholeBody or MediaPipe Holistic JSON, or ``--video``) to sg-recording/1 files that
+  ``python -m scenarios.greeter --recordings DIR`` replays, each with an import report and a
+  contact sheet (docs/importing.md).
 """
 
 from __future__ import annotations
@@ -156,7 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     sep.add_argument("--out", default=None, help="also write the Markdown report to this file; unset: print only")
     progress_flags(sep)
     sep.set_defaults(func=_separability)
+
+    from sim.motion.importers.cli import add_import_parser
+
+    add_import_parser(sub, defaults, func=_import)
     return parser
+
+
+def _import(args: argparse.Namespace) -> int:
+    from sim.motion.importers.cli import run_import
+
+    return run_import(args)
 
 
 def main(argv: list[str] | None = None) -> int:
