@@ -213,15 +213,9 @@ def _infer(model, x) -> None:
 
 def bench_training(steps: int = 6, batch_size: int = 64, precisions: tuple[str, ...] = ("fp32", "bf16"),
                    threads: int = 2, mode: str = "occlusion_aug") -> list[dict]:
-    """Training throughput of the paper model on constructed windows (clean + corrupted views).
-
-    Each precision times the naive NCHW reference (``sg.recognition.reference``) and this
-    project's channels-last model on the same batches, step by step in turn, so that a load
-    change on a shared machine falls on both alike.
-    """
+    """Training throughput of the paper model on constructed windows (clean + corrupted views)."""
     from sg.recognition.losses import total_loss
     from sg.recognition.model import DualStreamGCN, ModelConfig
-    from sg.recognition.reference import ReferenceForward
     from sg.recognition.train import Prepared, TrainConfig, bf16_supported, training_views
 
     torch.set_num_threads(threads)
@@ -229,29 +223,22 @@ def bench_training(steps: int = 6, batch_size: int = 64, precisions: tuple[str, 
                            classes=tuple(f"c{k}" for k in range(7)))
     cfg = TrainConfig(mode=mode)
     data = Prepared(ds, cfg.features)
-    with_occ = mode != "standard"
     rows = []
     for prec in precisions:
         if prec == "bf16" and not bf16_supported():
             rows.append({"precision": prec, "error": "CPU has no AMX / AVX512-BF16"})
             continue
-        runs = {}
-        for impl in ("reference", "ours"):
-            torch.manual_seed(0)
-            model = DualStreamGCN(cfg.model, len(ds.classes)).train()
-            forward = ReferenceForward(model) if impl == "reference" else model
-            runs[impl] = (forward, torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9, weight_decay=1e-4),
-                          torch.Generator().manual_seed(0))
-        wall = {impl: 0.0 for impl in runs}
-        cpu = dict(wall)
+        torch.manual_seed(0)
+        model = DualStreamGCN(cfg.model, len(ds.classes)).train()
+        opt = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9, weight_decay=1e-4)
+        gen = torch.Generator().manual_seed(0)
+        with_occ = mode != "standard"
 
-        def step(impl: str, i: int) -> None:
-            forward, opt, gen = runs[impl]
+        def step(i: int) -> None:
             idx = torch.arange(i * batch_size, (i + 1) * batch_size) % len(data)
-            feats, b = training_views(data, idx, cfg, gen, forward.layout if impl == "ours" else forward.model.layout,
-                                      with_occ)
+            feats, b = training_views(data, idx, cfg, gen, model.layout, with_occ)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=prec == "bf16"):
-                o = forward(*feats)
+                o = model(*feats)
             clean = tuple(x[:b] for x in o)
             occ = tuple(x[b:] for x in o) if with_occ else None
             loss, _ = total_loss(mode, clean, occ, data.label[idx], 0, cfg.loss)
@@ -259,19 +246,15 @@ def bench_training(steps: int = 6, batch_size: int = 64, precisions: tuple[str, 
             loss.backward()
             opt.step()
 
-        for impl in runs:
-            step(impl, 0)                       # warm-up: allocator, oneDNN primitives
+        step(0)
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(1, steps + 1):
-            for impl in runs:
-                t0, c0 = time.perf_counter(), time.process_time()
-                step(impl, i)
-                wall[impl] += time.perf_counter() - t0
-                cpu[impl] += time.process_time() - c0
+            step(i)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         w = steps * batch_size
-        for impl in runs:
-            rows.append({"precision": prec, "implementation": impl, "mode": mode, "batch": batch_size, "steps": steps,
-                         "windows_per_s": w / wall[impl], "cpu_s_per_window": cpu[impl] / w,
-                         "epoch_7k_s": 7055 / (w / wall[impl])})
+        rows.append({"precision": prec, "mode": mode, "batch": batch_size, "steps": steps,
+                     "windows_per_s": w / wall, "cpu_s_per_window": cpu / w,
+                     "epoch_7k_s": 7055 / (w / wall)})
     return rows
 
 
@@ -317,14 +300,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"| {r['backend']} | {r['batch']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} |")
     if not args.skip_train:
         report["training"] = bench_training(args.train_steps, threads=args.threads)
-        print("\n| precision | implementation | mode | batch | windows/s (clean + corrupted views) | CPU s per window "
-              "| 7,055-window epoch, s |\n|---|---|---|---|---|---|---|")
+        print("\n| precision | mode | batch | windows/s (clean + corrupted views) | CPU s per window | 7,055-window epoch, s |"
+              "\n|---|---|---|---|---|---|")
         for r in report["training"]:
             if "error" in r:
-                print(f"| {r['precision']} | failed: {r['error']} | | | | | |")
+                print(f"| {r['precision']} | failed: {r['error']} | | | | |")
             else:
-                print(f"| {r['precision']} | {r['implementation']} | {r['mode']} | {r['batch']} | "
-                      f"{r['windows_per_s']:.1f} | {r['cpu_s_per_window']:.4f} | {r['epoch_7k_s']:.0f} |")
+                print(f"| {r['precision']} | {r['mode']} | {r['batch']} | {r['windows_per_s']:.1f} | "
+                      f"{r['cpu_s_per_window']:.4f} | {r['epoch_7k_s']:.0f} |")
     print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2))

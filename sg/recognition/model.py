@@ -7,16 +7,10 @@ frame; a linear embedding of the face feature is added to both; the streams atte
 other over time (4 heads); temporal averaging gives a 2d fused vector for the fused head, and
 each stream's mean feeds an auxiliary head.
 
-CPU layout (the same function and the same parameters as pyskl's NCHW convolutions, computed
-faster): activations are channels last, (N, T, V, C), so every unit is a GEMM over the channel
-dimension. The graph unit contracts the adjacency first and then mixes channels and subsets in
-one GEMM (pyskl's ``conv_pos='post'``); each dilated 3-tap temporal convolution is one GEMM over
-its three time-shifted copies; the six mstcn branches share one merged 1x1 entry; BatchNorm
-normalises the channel dimension of the flattened (N*T*V, C) view. The weights keep pyskl's
-Conv2d shapes, so checkpoints are unchanged.
-``sg.recognition.reference`` computes the same model with the NCHW convolutions (the naive
-reference that ``sg.recognition.bench`` times and the tests compare against): on a 2-core AMD
-EPYC without AVX-512 this layout trains about 3x faster.
+CPU layout choices (mathematically the same model family as pyskl, chosen for speed):
+the graph unit contracts the adjacency first and then mixes channels and subsets in one
+``(1, K)``-strided convolution (pyskl's ``conv_pos='post'``), so there is no permute in the hot
+path; the six mstcn branches share one merged 1x1 entry convolution.
 
 ``python -m sg.recognition.model --summary`` prints parameters and FLOPs.
 """
@@ -124,31 +118,6 @@ def adjacency(part: PartLayout) -> np.ndarray:
     return np.stack([np.eye(v, dtype=np.float32), col_norm(inward), col_norm(outward)])
 
 
-def batch_norm_last(x: torch.Tensor, bn: nn.modules.batchnorm._BatchNorm) -> torch.Tensor:
-    """``bn`` over the last dimension of a channels-last tensor (the statistics of BatchNorm2d over N, T, V)."""
-    if bn.training and bn.track_running_stats:
-        bn.num_batches_tracked.add_(1)
-    shape = x.shape
-    y = F.batch_norm(x.reshape(-1, shape[-1]), bn.running_mean, bn.running_var, bn.weight, bn.bias,
-                     bn.training or not bn.track_running_stats, bn.momentum, bn.eps)
-    return y.view(shape)
-
-
-def pointwise(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:
-    """A 1x1 ``conv`` applied to the last (channel) dimension: one GEMM."""
-    return F.linear(x, conv.weight.flatten(1), conv.bias)
-
-
-def time_taps(x: torch.Tensor, offset: int, stride: int, fill: float = 0.0) -> torch.Tensor:
-    """``out[:, t] = x[:, stride * t + offset]`` over (N, T, ...), ``fill`` outside the window."""
-    t_out = (x.shape[1] + stride - 1) // stride
-    pad = abs(offset)
-    if pad:
-        x = F.pad(x, (0, 0, 0, 0, pad, pad), value=fill)
-    start = pad + offset
-    return x[:, start:start + stride * (t_out - 1) + 1:stride]
-
-
 class GraphConv(nn.Module):
     """ST-GCN++ spatial unit: learnable adjacency ('init'), BN, internal residual, ReLU."""
 
@@ -156,20 +125,16 @@ class GraphConv(nn.Module):
         super().__init__()
         self.k, self.v = A.shape[0], A.shape[1]
         self.A = nn.Parameter(torch.from_numpy(A.copy()))
-        # Stored as pyskl's (1, K)-strided conv over (channel, subset) pairs; applied as one GEMM.
+        # One conv mixes (channel, subset) pairs: the contracted tensor stores subsets innermost.
         self.conv = nn.Conv2d(cin, cout, kernel_size=(1, self.k), stride=(1, self.k))
         self.bn = nn.BatchNorm2d(cout)
         self.res = nn.Identity() if cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 1), nn.BatchNorm2d(cout))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, T, V, C) -> (N, T, V, C_out)."""
-        n, t, v, c = x.shape
-        a = self.A.permute(2, 0, 1).reshape(v * self.k, v)           # [w*K + k, v] = A[k, v, w]
-        z = torch.matmul(a, x.reshape(n * t, v, c))                   # (N*T, V*K, C): z[w*K + k] pools into w
-        w = self.conv.weight.squeeze(2).transpose(1, 2).flatten(1)    # [o, k*C + c] = conv.weight[o, c, 0, k]
-        y = F.linear(z.reshape(n, t, v, self.k * c), w, self.conv.bias)
-        res = x if isinstance(self.res, nn.Identity) else batch_norm_last(pointwise(x, self.res[0]), self.res[1])
-        return F.relu(batch_norm_last(y, self.bn) + res)
+        n, c, t, v = x.shape
+        a = self.A.permute(1, 2, 0).reshape(v, v * self.k)   # [v, w*K + k] = A[k, v, w]
+        y = torch.matmul(x, a)                                # (N, C, T, V*K)
+        return F.relu(self.bn(self.conv(y)) + self.res(x))
 
 
 class MultiScaleTCN(nn.Module):
@@ -193,24 +158,12 @@ class MultiScaleTCN(nn.Module):
         self.fuse_bn = nn.BatchNorm2d(cout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, T, V, C) -> (N, T / stride, V, C_out)."""
-        s, plain_width = self.stride, self.widths[-1]
-        y = pointwise(x, self.entry)
-        act = F.relu(batch_norm_last(y[..., :-plain_width], self.entry_bn))
-        parts = torch.split(act, self.widths[:-1], dim=-1)
-        outs = []
-        for conv, p in zip(self.temporal, parts):
-            # A dilated 3-tap temporal conv is one GEMM over the three shifted copies side by side.
-            d = conv.dilation[0]
-            taps = torch.cat([time_taps(p, -d, s), time_taps(p, 0, s), time_taps(p, d, s)], dim=-1)
-            w = conv.weight.squeeze(3).transpose(1, 2).flatten(1)     # [o, tap*C + c]
-            outs.append(F.linear(taps, w, conv.bias))
-        p = parts[-1]
-        pooled = torch.maximum(torch.maximum(time_taps(p, -1, s, float("-inf")), time_taps(p, 0, s)),
-                               time_taps(p, 1, s, float("-inf")))
-        outs += [pooled, y[:, ::s, :, -plain_width:]]
-        h = F.relu(batch_norm_last(torch.cat(outs, dim=-1), self.bn))
-        return batch_norm_last(pointwise(h, self.fuse), self.fuse_bn)
+        y = self.entry(x)
+        act = F.relu(self.entry_bn(y[:, : -self.widths[-1]]))
+        plain = y[:, -self.widths[-1]:, :: self.stride]
+        parts = torch.split(act, self.widths[:-1], dim=1)
+        outs = [conv(p) for conv, p in zip(self.temporal, parts)] + [self.pool(parts[-1]), plain]
+        return self.fuse_bn(self.fuse(F.relu(self.bn(torch.cat(outs, dim=1)))))
 
 
 class STGCNBlock(nn.Module):
@@ -228,18 +181,12 @@ class STGCNBlock(nn.Module):
             self.res = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=(stride, 1)), nn.BatchNorm2d(cout))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, T, V, C) -> (N, T / stride, V, C_out)."""
         y = self.tcn(self.gcn(x))
-        if self.res is None:
-            return F.relu(y)
-        if isinstance(self.res, nn.Identity):
-            return F.relu(y + x)
-        conv, bn = self.res
-        return F.relu(y + batch_norm_last(pointwise(x[:, :: conv.stride[0]], conv), bn))
+        return F.relu(y if self.res is None else y + self.res(x))
 
 
 class STGCNBackbone(nn.Module):
-    """ST-GCN++ backbone for one stream: (N, T, V, C) -> (N, T', V, C_out), channels last."""
+    """ST-GCN++ backbone for one stream: (N, T, V, C) -> (N, C_out, T', V)."""
 
     def __init__(self, config: ModelConfig, part: PartLayout):
         super().__init__()
@@ -255,10 +202,9 @@ class STGCNBackbone(nn.Module):
         self.out_channels = c
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, T, V, C) -> (N, T', V, C_out)."""
         n, t, v, c = x.shape
-        x = self.data_bn(x.permute(0, 2, 3, 1).reshape(n, v * c, t))        # VC data BN: (N, V*C, T)
-        x = x.view(n, v, c, t).permute(0, 3, 1, 2).contiguous()            # (N, T, V, C)
+        x = self.data_bn(x.permute(0, 2, 3, 1).reshape(n, v * c, t))        # (N, V*C, T)
+        x = x.view(n, v, c, t).permute(0, 2, 3, 1).contiguous()            # (N, C, T, V)
         return self.blocks(x)
 
 
@@ -303,13 +249,8 @@ class DualStreamGCN(nn.Module):
     def forward(self, body_feats: torch.Tensor, hand_feats: torch.Tensor, face: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(N,T,Jb,9), (N,T,42,9), (N,T,3) -> fused (N,K), body (N,K), hand (N,K) logits."""
-        return self.fuse_streams(self.body_backbone(body_feats), self.hand_backbone(hand_feats), face)
-
-    def fuse_streams(self, body_maps: torch.Tensor, hand_maps: torch.Tensor, face: torch.Tensor
-                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Backbone outputs (N, T', V, C) of both streams and the face feature -> the three logits."""
-        fb = self.body_proj(body_maps.mean(2))   # (N, T', d)
-        fh = self.hand_proj(hand_maps.mean(2))   # (N, T', d)
+        fb = self.body_proj(self.body_backbone(body_feats).mean(-1).transpose(1, 2))   # (N, T', d)
+        fh = self.hand_proj(self.hand_backbone(hand_feats).mean(-1).transpose(1, 2))   # (N, T', d)
         if self.face_proj is not None:
             face_t = F.adaptive_avg_pool1d(face.transpose(1, 2), fb.shape[1]).transpose(1, 2)  # (N, T', 3)
             e = self.face_proj(face_t)
