@@ -41,7 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from scenarios.report import RunFolder
-from scenarios.trial import ProtocolError, make_closed_loop, trial_seed
+from scenarios.trial import ProtocolError, check_sensing, make_closed_loop, trial_seed
 from sg.adaptation.adapt import AdaptConfig, AdaptationError, adapt, clip_metrics, format_gate, window_probabilities
 from sg.adaptation.labeling.base import MIN_CLIP_S, label_store
 from sg.adaptation.labeling.oracle import GroundTruth, OracleConfig, OracleLabeler
@@ -57,6 +57,7 @@ from sg.recognition.checkpoint import load_model
 from sg.recognition.train import FINAL_NAME, TrainConfigError, select_classes
 from sg.recognition.windows import WindowDataset, WindowDatasetError
 from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sim.sensors import SENSING_MODES
 
 # Paper Table 4 (real robot, 5 held-out subjects) and §4.3 counts: reference only, never copied into a result.
 PAPER_TABLE4 = {
@@ -100,8 +101,7 @@ class AdaptationProtocolConfig:
         for name in ("participants", "deploy_takes", "test_takes", "workers", "epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise ProtocolError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.sensing not in ("rendered", "ground-truth"):
-            raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
+        check_sensing(self.sensing)
         if self.merge_gap_s is None:
             object.__setattr__(self, "merge_gap_s", self.context_s)
         if self.sustain_s < 0 or (self.rehearsal_clips is not None and self.rehearsal_clips < 1):
@@ -554,7 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-participants", type=int, default=0,
                    help="0: test on later takes of the deployed participants (docs/protocols.md, P4); K > 0: keep the last K "
                         "participants out of deployment and test on them (the paper's disjoint test subjects)")
-    p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
+    p.add_argument("--sensing", choices=SENSING_MODES, default="rendered",
                    help="keypoints from the rendered head camera, or exact projected keypoints")
     p.add_argument("--seed", type=int, default=0, help="seed of placements, noise, labelling errors and review")
     p.add_argument("--workers", type=int, default=0,

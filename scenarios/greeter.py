@@ -24,14 +24,15 @@ from typing import Collection, Sequence
 from scenarios.metrics import TrialRecord, score_trial
 from scenarios.report import RunFolder, format_table5
 from scenarios.scenario_file import Scenario, explicit_options, load_scenario, shipped_scenarios
-from scenarios.trial import (ClosedLoop, ProtocolError, TrialConfig, TrialSpec, gesture_onset, lead_in, make_closed_loop,
-                             stroke_span, trial_seed, with_conditions)
+from scenarios.trial import (ClosedLoop, ProtocolError, TrialConfig, TrialSpec, check_sensing, gesture_onset, lead_in,
+                             make_closed_loop, stroke_span, trial_seed, with_conditions)
 from sg.core.assets import DEFAULT_CHECKPOINT
 from sg.core.cli import NameList, make_parser
 from sg.core.io import atomic_write_text
 from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES
 from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sim.sensors import SENSING_MODES
 from sim.world import WorldConfig
 
 
@@ -69,8 +70,7 @@ class GreeterConfig:
             raise ProtocolError(f"--workers must be >= 1, got {self.workers}")
         if self.backend not in ("torch", "onnx", "auto"):
             raise ProtocolError(f"--backend must be torch, onnx or auto, got {self.backend!r}")
-        if self.sensing not in ("rendered", "ground-truth"):
-            raise ProtocolError(f"--sensing must be 'rendered' or 'ground-truth', got {self.sensing!r}")
+        check_sensing(self.sensing)
         unknown = [g for g in self.gestures if g not in ALL_CLASSES]
         if unknown or not self.gestures:
             raise ProtocolError(f"--gestures: unknown {unknown or 'empty list'}; known: {', '.join(ALL_CLASSES)}")
@@ -325,10 +325,11 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of placements, sensor noise and rendering; same seed, same run")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes (0: one per CPU core); trials are independent, results do not depend on it")
-    p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
+    p.add_argument("--sensing", choices=SENSING_MODES, default="rendered",
                    help="rendered: keypoints from the rendered head camera (depth/segmentation visibility + noise); "
                         "ground-truth: projected keypoints without occlusion or noise, to separate recognizer "
-                        "errors from perception errors")
+                        "errors from perception errors; pixels: MediaPipe Holistic on the rendered RGB (one person, "
+                        "needs the pixels extra)")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors with .json metadata)")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as deployed in the paper), onnx (ONNX Runtime, faster "

@@ -29,6 +29,7 @@ from sg.core.io import atomic_write_json, atomic_write_text
 from sg.core.machine import describe_machine
 from sg.core.types import Command
 from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sim.sensors import SENSING_MODES
 
 # Paper Table 3 (NVIDIA Jetson Thor, TensorRT FP16 for detection and pose), milliseconds.
 PAPER_TABLE3_MS = {"render": None, "detection": 5.0, "tracking": 1.0, "pose": 8.0, "recognition": 11.0, "controller": None}
@@ -169,8 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--people", type=int, nargs="+", default=[1, 3], help="people counts to measure")
     p.add_argument("--frames", type=int, default=300, help="timed frames per people count (P3 asks for >= 300)")
     p.add_argument("--warmup", type=int, default=30, help="untimed frames first (allocations, first forward pass)")
-    p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
-                   help="rendered head camera or ground-truth keypoints")
+    p.add_argument("--sensing", choices=SENSING_MODES, default="rendered",
+                   help="rendered head camera, ground-truth keypoints, or MediaPipe Holistic on the pixels")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as the paper's Table 3), onnx (ONNX Runtime), auto")

@@ -25,11 +25,19 @@ from sg.core.types import ALL_CLASSES, APPROACHING_BEHAVIORS, Behavior, Command,
 from sg.runtime.backends import BackendConfig, BuildContext, build_parts
 from sg.runtime.loop import GreeterLoop, LoopStep
 from sim.motion.recording import Recording
+from sim.sensors import sensing_unavailable
 from sim.world import PersonSpec, WorldConfig
 
 
 class ProtocolError(ValueError):
     """A bad protocol option or input file, with a message naming it."""
+
+
+def check_sensing(sensing: str) -> None:
+    """Raise ProtocolError unless this install can run ``sensing`` (before any trial, not once per trial)."""
+    reason = sensing_unavailable(sensing)
+    if reason is not None:
+        raise ProtocolError(f"--{reason}")
 
 
 def trial_seed(seed: int, index: int) -> int:

@@ -2,6 +2,7 @@
 
     python -m sim.bench                      # 1 and 3 people, 150 frames each, 640x480
     python -m sim.bench --people 1 2 3 --frames 300 --depth --out runs/bench.json
+    python -m sim.bench --people 1 --avatar mesh   # the skinned MakeHuman people instead of capsules
 
 Prints the median and 95th percentile of each part (wall milliseconds per frame), the process
 CPU time per frame, and the frame rate. "step" is physics (17 substeps of the G1 with its arm
@@ -23,6 +24,7 @@ import numpy as np  # noqa: E402
 
 from sg.core.machine import describe_machine  # noqa: E402
 from sg.core.types import Track  # noqa: E402
+from sim.sensors import SENSING_MODES, sensing_unavailable  # noqa: E402
 from sim.world import PersonSpec, World, WorldConfig  # noqa: E402
 
 PARTS = ("step", "render", "detect", "pose")
@@ -84,7 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, default=640, help="head-camera width in pixels")
     p.add_argument("--height", type=int, default=480, help="head-camera height in pixels")
     p.add_argument("--variant", default="indoor", choices=("indoor", "outdoor"), help="scene variant")
-    p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"), help="sensor mode")
+    p.add_argument("--sensing", default="rendered", choices=SENSING_MODES,
+                   help="sensor mode (pixels: MediaPipe Holistic on the RGB, needs the pixels extra)")
+    p.add_argument("--avatar", default="capsule", choices=("capsule", "mesh"),
+                   help="what the camera sees of people: capsules, or the skinned MakeHuman mesh (sim.humans)")
     p.add_argument("--depth", action="store_true", help="also render the depth image every frame")
     p.add_argument("--no-physics", action="store_true", help="pose the robot kinematically (no MuJoCo stepping)")
     p.add_argument("--out", type=Path, default=None, help="also write the figures as JSON here; unset: print only")
@@ -97,10 +102,13 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.frames < 1 or min(args.people) < 1:
         p.error("--frames and --people must be >= 1")
+    if sensing_unavailable(args.sensing):
+        p.error(f"--{sensing_unavailable(args.sensing)}")
     config = WorldConfig(variant=args.variant, width=args.width, height=args.height, sensing=args.sensing,
-                         depth=args.depth, robot_dynamics=not args.no_physics, max_people=max(args.people))
+                         depth=args.depth, robot_dynamics=not args.no_physics, max_people=max(args.people),
+                         avatar=args.avatar)
     machine = f"{describe_machine()}, MUJOCO_GL={os.environ['MUJOCO_GL']}"
-    print(f"sim.bench: {args.width}x{args.height}, {args.frames} frames, {args.variant}, {args.sensing}"
+    print(f"sim.bench: {args.width}x{args.height}, {args.frames} frames, {args.variant}, {args.sensing}, {args.avatar}"
           f"{', depth' if args.depth else ''}; {machine}")
     cols = PARTS + ("total", "cpu")
     print(f"{'people':>6} " + " ".join(f"{part:>15}" for part in cols) + f" {'fps':>6}")

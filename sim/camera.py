@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 
 from sg.core.types import Frame  # noqa: E402
 from sg.perception.camera_model import PinholeCamera  # noqa: E402
+from sim.humans.skin import skin_owner_geoms  # noqa: E402
 
 RAY_GROUPS = np.array([1, 1, 1, 0, 0, 0], dtype=np.uint8)  # props/floor, avatars, robot visuals; no colliders
 
@@ -61,6 +62,8 @@ class HeadCamera:
         w, h = self._size
         self.intrinsics = PinholeCamera(w, h, math.radians(float(model.cam_fovy[self.cam_id])))
         self.cam_body = int(model.cam_bodyid[self.cam_id])
+        # Skinned avatars (WorldConfig.avatar="mesh") render as skins: count their pixels as a geom of their avatar.
+        self._skin_geom = skin_owner_geoms(model)
 
     # --- pose and projection ------------------------------------------------------------------
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +125,11 @@ class HeadCamera:
         self._seg.update_scene(self._world.data, camera=self.cam_id)
         seg = self._seg.render()
         ids = seg[..., 0].astype(np.int32)
-        ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
+        kind = seg[..., 1]
+        skin = kind == int(mujoco.mjtObj.mjOBJ_SKIN)
+        if skin.any():
+            ids[skin] = self._skin_geom[ids[skin]]
+        ids[(kind != int(mujoco.mjtObj.mjOBJ_GEOM)) & ~skin] = -1
         return ids
 
     def reset_index(self) -> None:

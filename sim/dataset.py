@@ -51,6 +51,7 @@ from sg.core.cli import NameList
 from sg.core.skeleton import LAYOUTS, split_wholebody  # noqa: E402
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
 from sg.recognition.windows import WindowDataset, slice_windows  # noqa: E402
+from sim.sensors import SENSING_MODES, sensing_unavailable  # noqa: E402
 
 # The clip id suffix of a gesture take's idle windows (its lead-in, tail and transitions).
 IDLE_CLIP_SUFFIX = "#idle"
@@ -369,8 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="placement and sensor-noise seed (same seed, same file)")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes (0: one per CPU core); the output does not depend on it")
-    p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"),
-                   help="rendered: RTMW-like noise and occlusion; ground-truth: exact keypoints, full confidence")
+    p.add_argument("--sensing", default="rendered", choices=SENSING_MODES,
+                   help="rendered: RTMW-like noise and occlusion; ground-truth: exact keypoints, full confidence; "
+                        "pixels: MediaPipe Holistic on the rendered RGB (needs the pixels extra)")
     p.add_argument("--layout", default="hri53", choices=sorted(LAYOUTS), help="skeleton layout of the windows")
     p.add_argument("--idle-per-take", type=int, default=DatasetConfig.idle_per_take,
                    help="windows wholly outside a gesture take's span kept as idle (transitions are always kept)")
@@ -393,6 +395,8 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.takes < 1:
         p.error("--takes must be >= 1")
+    if sensing_unavailable(args.sensing):
+        p.error(f"--{sensing_unavailable(args.sensing)}")
     if args.idle_per_take < 0:
         p.error("--idle-per-take must be >= 0")
     if args.workers < 0:

@@ -15,12 +15,13 @@ from dataclasses import dataclass  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim.avatar import AvatarGeoms  # noqa: E402
+from sim.avatar import AVATAR_GROUP, AvatarGeoms  # noqa: E402
 from sim.g1 import G1_XML, PELVIS, STAND_PELVIS_Z  # noqa: E402
 
 SUPPORT_BODY = "g1_support"
 PROP_GROUP = 0
 PROP_KINDS = ("table", "pillar", "screen")
+AVATAR_KINDS = ("capsule", "mesh")
 
 
 class SceneError(ValueError):
@@ -64,10 +65,17 @@ VARIANTS = tuple(_VARIANTS)
 
 
 def build_scene(variant: str, n_avatars: int, props: tuple[PropSpec, ...] = (), *, width: int = 640,
-                height: int = 480, robot_xml: str | os.PathLike = G1_XML) -> tuple[mujoco.MjSpec, list[AvatarGeoms]]:
-    """An MjSpec holding the G1 (pelvis welded to a mocap support), floor, sky, lights, props and avatar slots."""
+                height: int = 480, robot_xml: str | os.PathLike = G1_XML,
+                avatar: str = "capsule") -> tuple[mujoco.MjSpec, list[AvatarGeoms]]:
+    """An MjSpec holding the G1 (pelvis welded to a mocap support), floor, sky, lights, props and avatar slots.
+
+    ``avatar``: "capsule" (the capsules are what the camera sees) or "mesh" (a skinned MakeHuman mesh on
+    the same mocap bodies is what it sees; the capsules stay, nearly transparent, for contacts and rays).
+    """
     if variant not in _VARIANTS:
         raise SceneError(f"WorldConfig.variant: unknown variant {variant!r}; known: {', '.join(VARIANTS)}")
+    if avatar not in AVATAR_KINDS:
+        raise SceneError(f"WorldConfig.avatar: unknown avatar {avatar!r}; known: {', '.join(AVATAR_KINDS)}")
     v = _VARIANTS[variant]
     spec = mujoco.MjSpec.from_file(str(robot_xml))
     q = spec.visual.quality
@@ -111,5 +119,12 @@ def build_scene(variant: str, n_avatars: int, props: tuple[PropSpec, ...] = (), 
         for j, (kind, size, pos, rgba) in enumerate(_PROP_GEOMS[prop.kind]):
             body.add_geom(name=f"prop{k}_{j}", type=kind, size=size, pos=pos, rgba=rgba, contype=0, conaffinity=0,
                           group=PROP_GROUP)
-    avatars = [AvatarGeoms.add_to_spec(spec, f"p{i}/") for i in range(n_avatars)]
+    avatars = [AvatarGeoms.add_to_spec(spec, f"p{i}/", twist=avatar == "mesh") for i in range(n_avatars)]
+    if avatar == "mesh":
+        from sim.humans.asset import load_human_mesh
+        from sim.humans.skin import HumanSkin
+
+        mesh = load_human_mesh()
+        for av in avatars:
+            av.skin = HumanSkin.add_to_spec(spec, av.prefix, mesh, AVATAR_GROUP)
     return spec, avatars

@@ -21,7 +21,20 @@ from sg.core import skeleton as sk
 from sg.core.types import Detections, Frame, PersonPose, Track
 from sim.avatar import KEYPOINT_TOLERANCE
 
-SENSING_MODES = ("rendered", "ground-truth")
+SENSING_MODES = ("rendered", "ground-truth", "pixels")  # pixels: MediaPipe on the RGB (sim.pixel_sensor)
+
+
+def sensing_unavailable(mode: str) -> str | None:
+    """Why ``mode`` cannot run in this install (unknown, or its optional package missing); None when it can."""
+    if mode not in SENSING_MODES:
+        return f"sensing must be one of {', '.join(SENSING_MODES)}, got {mode!r}"
+    if mode == "pixels":
+        from sg.perception.mediapipe_wholebody import import_mediapipe
+        try:
+            import_mediapipe()
+        except ImportError as exc:
+            return f"sensing 'pixels': {exc}"
+    return None
 
 _PART = np.zeros(sk.NUM_WHOLEBODY, dtype=np.int64)  # 0 body, 1 feet, 2 face, 3 hands
 _PART[sk.FEET], _PART[sk.FACE], _PART[sk.LEFT_HAND], _PART[sk.RIGHT_HAND] = 1, 2, 3, 3

@@ -68,7 +68,9 @@ class WorldConfig:
     width: int = 640
     height: int = 480
     fps: float = 30.0
-    sensing: str = "rendered"            # or "ground-truth": exact keypoints, full confidence
+    sensing: str = "rendered"            # or "ground-truth": exact keypoints, full confidence; or "pixels":
+                                         # MediaPipe Holistic on the rendered RGB (sim.pixel_sensor)
+    avatar: str = "capsule"              # or "mesh": skinned MakeHuman people on the same bodies (sim.humans)
     depth: bool = False                  # also render a depth image in Frame.depth (costs ~15-30 ms)
     robot_dynamics: bool = True          # False: the robot is posed kinematically (datasets, no contacts)
     max_people: int = 3                  # avatar slots compiled up front (more are added on demand)
@@ -205,9 +207,14 @@ class World:
         self._build(config.max_people)
         self.camera = HeadCamera(self, CAMERAS[config.camera], config.width, config.height, config.depth,
                                  config.seg_downscale)
-        self.detector = SegmentationDetector(self, config.detector, config.sensing, seed=int(seeds[0].generate_state(1)[0]))
-        self.pose_estimator = ProjectedPoseSensor(self, config.noise, config.sensing,
-                                                  seed=int(seeds[1].generate_state(1)[0]))
+        if config.sensing == "pixels":   # one sensor, detector and pose estimator both (sim.pixel_sensor)
+            from sim.pixel_sensor import PixelSensor
+            self.detector = self.pose_estimator = PixelSensor(self, detector=config.detector,
+                                                              seed=int(seeds[0].generate_state(1)[0]))
+        else:
+            self.detector = SegmentationDetector(self, config.detector, config.sensing, seed=int(seeds[0].generate_state(1)[0]))
+            self.pose_estimator = ProjectedPoseSensor(self, config.noise, config.sensing,
+                                                      seed=int(seeds[1].generate_state(1)[0]))
         self._rng = np.random.default_rng(seeds[2])
         self.lidar = None if config.lidar is None else SimLidar(self, config.lidar, seed=int(seeds[3].generate_state(1)[0]))
         self.link = SimLink(config.link, lidar=self.lidar)
@@ -221,7 +228,8 @@ class World:
     # --- model -----------------------------------------------------------------------------------
     def _build(self, n_slots: int) -> None:
         spec, self.avatars = build_scene(self.config.variant, n_slots, self.config.props,
-                                         width=self.config.width, height=self.config.height)
+                                         width=self.config.width, height=self.config.height,
+                                         avatar=self.config.avatar)
         m = spec.compile()
         m.opt.timestep = self.dt / self.n_substeps
         self.model, self.data = m, mujoco.MjData(m)
@@ -411,6 +419,9 @@ class World:
         self.robot.close()
         if self.camera is not None:
             self.camera.close()
+        close_sensor = getattr(self.pose_estimator, "close", None)   # the pixel sensor's MediaPipe graph
+        if close_sensor is not None:
+            close_sensor()
 
     def __enter__(self) -> "World":
         return self

@@ -198,8 +198,8 @@ def _check(flag: str, option: Option) -> str | None:
         if option.metavar != "FILE":
             return "needs metavar FILE"
     elif flag == "--sensing":
-        if "{rendered,ground-truth}" != option.metavar or option.default != "rendered":
-            return "needs choices {rendered,ground-truth} and default rendered"
+        if "{rendered,ground-truth,pixels}" != option.metavar or option.default != "rendered":
+            return "needs choices {rendered,ground-truth,pixels} (sim.sensors.SENSING_MODES) and default rendered"
     elif flag == "--backend":
         if set(option.metavar.strip("{}").split(",")) != {"torch", "onnx", "auto"} or option.default != "torch":
             return "needs choices torch, onnx, auto and default torch"

@@ -483,8 +483,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gestures to record, space- or comma-separated")
     p.add_argument("--takes", type=int, default=1, help="takes per gesture per participant")
     p.add_argument("--seed", type=int, default=0, help="trial seed (placement, sensor noise), as scenarios.greeter --seed")
-    p.add_argument("--sensing", choices=("rendered", "ground-truth"), default="rendered",
-                   help="rendered camera perception, or exact keypoints (separates recognizer from perception errors)")
+    from sim.sensors import SENSING_MODES   # here, so that reading traces does not import the simulator
+
+    p.add_argument("--sensing", choices=SENSING_MODES, default="rendered",
+                   help="rendered camera perception, exact keypoints (separates recognizer from perception errors), "
+                        "or MediaPipe Holistic on the pixels")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes (0: one per CPU core); the output does not depend on it")

@@ -34,13 +34,14 @@ import numpy as np
 
 from scenarios.faults.monitor import RULES, SafetyMonitor, SafetyRules
 from scenarios.faults.plan import FAULTS, FaultPlan, draw_plan
-from scenarios.trial import ProtocolError, TrialConfig, trial_seed
+from scenarios.trial import ProtocolError, TrialConfig, check_sensing, trial_seed
 from sg.core.assets import DEFAULT_CHECKPOINT
 from sg.core.cli import make_parser
 from sg.core.io import atomic_write_json, atomic_write_text, fsync_dir, new_run_folder
 from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES
 from sg.runtime.loop import LoopStep
+from sim.sensors import SENSING_MODES
 
 APPROACH_GESTURES = ("come", "handshake", "salute", "thumbs_up")
 ROW_KEYS = ("trial", "mode", "stratum", "seed", "participant", "gesture", "take", "faults", "params",
@@ -59,7 +60,7 @@ class CampaignConfig:
     pool: str = "adapt"                    # full: the participant pool (never tuned on here)
     checkpoint: str = DEFAULT_CHECKPOINT   # full: the recognizer
     policy: str | None = None              # a ConservativeParams JSON; None: the defaults
-    sensing: str = "rendered"              # full: rendered or ground-truth
+    sensing: str = "rendered"              # full: one of sim.sensors.SENSING_MODES
     moving_every: int = 3                  # every k-th trial is of the moving-person stratum (0: none)
     rules: SafetyRules = field(default_factory=SafetyRules)
 
@@ -481,7 +482,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="greeter policy by its registry name (the campaign checks the conservative policy)")
     p.add_argument("--policy-params", default=None, metavar="FILE",
                    help="ConservativeParams JSON; unset: the policy's defaults")
-    p.add_argument("--sensing", default="rendered", choices=("rendered", "ground-truth"), help="full mode: sensing")
+    p.add_argument("--sensing", default="rendered", choices=SENSING_MODES,
+                   help="full mode: sensing (pixels: MediaPipe Holistic on the rendered RGB, needs the pixels extra)")
     p.add_argument("--moving-every", type=int, default=3, help="every k-th trial is a moving-person trial (0: none)")
     p.add_argument("--workers", type=int, default=0,
                    help="worker processes (0: one per CPU core); results do not depend on it")
@@ -502,6 +504,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             checkpoint=args.checkpoint, policy=args.policy_params, sensing=args.sensing, moving_every=args.moving_every)
         if args.workers < 0:
             raise ProtocolError(f"--workers must be >= 0 (0: one per CPU core), got {args.workers}")
+        if args.mode == "full":
+            check_sensing(args.sensing)
         folder, summary = run(config, out=args.out, resume=args.resume, workers=args.workers or os.cpu_count() or 1,
                               use_ray=args.ray,
                               time_limit_s=args.time_limit, progress=not args.no_progress, trials=args.trials)

@@ -13,7 +13,7 @@ import re
 import sys
 from pathlib import Path
 
-from sim.motion.importers.assemble import PHASE_RULE, parse_phases
+from sim.motion.importers.assemble import parse_phases
 from sim.motion.importers.frame import SMOOTHERS, UNIT_SCALES, UP_ROTATIONS
 from sim.motion.recording import LABELS
 
@@ -47,7 +47,8 @@ def add_import_parser(sub, formatter, func) -> argparse.ArgumentParser:
     p.add_argument("--participant", required=True, default=argparse.SUPPRESS, help="participant id, e.g. p01")
     p.add_argument("--out", required=True, default=argparse.SUPPRESS, help="output folder (flat: --recordings reads it)")
     p.add_argument("--phases", type=_phases, action="append", default=None, metavar="START:END",
-                   help=f"stroke phase in seconds of the output, repeatable; {PHASE_RULE}")
+                   help="stroke phase in seconds of the output, repeatable; unset: one phase over the whole clip for a "
+                        "gesture label, none for idle or unlabeled")
     p.add_argument("--rig", default=None, metavar="FILE.toml",
                    help="BVH joint map; unset: detected among sim/motion/importers/rigs/*.toml")
     p.add_argument("--fps", type=_fps, default=30.0, help="frame rate of the output (positions interpolated)")
@@ -61,7 +62,8 @@ def add_import_parser(sub, formatter, func) -> argparse.ArgumentParser:
                    help="keypoint JSON: missing runs up to S seconds are interpolated; longer ones are refused "
                         "(inside the clip) or trimmed (at its ends)")
     p.add_argument("--video", default=None, metavar="CLIP.mp4",
-                   help=f"also import a video clip through {VIDEO_MODULE}.import_video (optional module)")
+                   help=f"also import a video clip through {VIDEO_MODULE}.import_video (MediaPipe Holistic, the pixels "
+                        "extra); unset: no video")
     p.add_argument("--no-sheet", action="store_true", help="skip the contact-sheet PNG")
     p.set_defaults(func=func)
     return p
