@@ -1,7 +1,7 @@
 """Recognition and occlusion-robustness evaluation (protocol P1; paper Tables 1 and 6).
 
 ``evaluate_model`` scores one model on one window set: clean accuracy, the three structured
-occlusions (Hand, Arm, Temporal-Hand) and random masking R20/R40/R60, each occlusion with
+occlusions (Hand, Arm, Temporal-Hand) and random masking R10-R40 and R60, each occlusion with
 independent realizations (3 by default). ``loso`` runs leave-one-subject-out folds for several
 training modes as independent jobs (local processes, or a Ray cluster when asked), and
 reports clean accuracy as mean +- std over folds and each occlusion as mean +- std over the
@@ -45,12 +45,14 @@ COLUMNS: dict[str, tuple[str | None, float | None]] = {
     "hand": ("hand", None),
     "arm": ("arm", None),
     "temporal_hand": ("temporal_hand", None),
+    "r10": ("random", 0.1),
     "r20": ("random", 0.2),
+    "r30": ("random", 0.3),
     "r40": ("random", 0.4),
     "r60": ("random", 0.6),
 }
 COLUMN_TITLES = {"clean": "Clean", "hand": "Hand", "arm": "Arm", "temporal_hand": "Temporal-Hand",
-                 "r20": "R20", "r40": "R40", "r60": "R60"}
+                 "r10": "R10", "r20": "R20", "r30": "R30", "r40": "R40", "r60": "R60"}
 MODE_TITLES = {"standard": "Standard", "occlusion_aug": "Occlusion Aug.", "occlusion_consistency": "Occlusion Consistency"}
 
 
@@ -275,8 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="windows to evaluate on / run LOSO over (.npz, sg-windows/1)")
     p.add_argument("--out", required=True, default=argparse.SUPPRESS,
                    help="output folder for eval.json/eval.md or loso.json/loso.md")
-    p.add_argument("--checkpoint", default=None,
-                   help="score this trained model on --data (no training); unset: --loso is needed")
+    p.add_argument("--checkpoint", nargs="+", default=None, metavar="CHECKPOINT",
+                   help="score these trained models on --data (no training), one table row each; unset: --loso is "
+                        "needed")
     p.add_argument("--loso", action="store_true", help="run leave-one-subject-out training + evaluation")
     p.add_argument("--modes", default=",".join(TRAINING_MODES), help="LOSO training modes, comma-separated")
     p.add_argument("--subjects", default="", help="LOSO: held-out subjects to run, comma-separated (empty: all)")
@@ -300,6 +303,49 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _score_checkpoints(args: argparse.Namespace, data: WindowDataset, out: Path) -> int:
+    """``--checkpoint A [B ...]``: one table row per model (named by its training mode), one masking plot."""
+    table, models = {}, []
+    for path in args.checkpoint:
+        model, meta = load_model(path)
+        rows = data
+        if list(meta["classes"]) != list(data.classes):
+            from sg.recognition.train import select_classes
+            rows = select_classes(data, tuple(meta["classes"]))
+        features = FeatureConfig(**meta.get("feature_config", {}))
+        result = evaluate_model(model, rows, args.realizations, args.seed, features)
+        name = meta.get("train_config", {}).get("mode", "model")
+        if name in table:
+            name = f"{name} ({Path(path).stem})"
+        t = temperature_of(meta, path)
+        diagram = out / ("reliability.png" if len(args.checkpoint) == 1 else f"reliability_{len(models)}.png")
+        cal = calibration_summary(model, rows, t, features, diagram=diagram,
+                                  title=f"{Path(path).name} on {Path(args.data).name}: {len(rows)} windows")
+        table[name] = result
+        models.append({"row": name, "checkpoint": str(path), "weights_sha256": meta["weights_sha256"],
+                       "classes": meta["classes"], "train_config": meta.get("train_config", {}), "result": result,
+                       "calibration": cal, "reliability_diagram": diagram.name})
+    report = {"data": args.data, "realizations": args.realizations, "seed": args.seed, "models": models}
+    if len(models) == 1:
+        report.update({k: models[0][k] for k in ("checkpoint", "weights_sha256", "classes", "result", "calibration")})
+    _write(out / "eval.json", json.dumps(report, indent=2))
+    md = markdown_table(table)
+    masking_figure(out, table, f"{Path(args.data).name}: {models[0]['result']['n']} windows")
+    cal_md = "\n".join(
+        f"Calibration of {m['row']} (fused head, 15 equal-width bins): ECE {100 * m['calibration']['ece']:.2f}% at the "
+        f"checkpoint's temperature {m['calibration']['temperature']:.3f} "
+        f"({100 * m['calibration']['ece_uncalibrated']:.2f}% at T = 1); mean top-1 confidence "
+        f"{m['calibration']['mean_confidence']:.3f} ({m['calibration']['mean_confidence_uncalibrated']:.3f} at T = 1). "
+        f"Reliability diagram: {m['reliability_diagram']}." for m in models)
+    shas = ", ".join(m["weights_sha256"][:12] for m in models)
+    _write(out / "eval.md", f"# Recognition on {args.data}\n\nModel(s) {shas}, {models[0]['result']['n']} windows. "
+           f"Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n\n{cal_md}\n\n"
+           f"{MASKING_LINK}\n\n" + "\n".join(f"![Reliability diagram]({m['reliability_diagram']})" for m in models) + "\n")
+    print(md)
+    print(cal_md)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point."""
     args = build_parser().parse_args(argv)
@@ -313,31 +359,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.checkpoint:
             from sg.core.cli import auto_threads
             torch.set_num_threads(args.threads or auto_threads())
-            model, meta = load_model(args.checkpoint)
-            if list(meta["classes"]) != list(data.classes):
-                from sg.recognition.train import select_classes
-                data = select_classes(data, tuple(meta["classes"]))
-            features = FeatureConfig(**meta.get("feature_config", {}))
-            result = evaluate_model(model, data, args.realizations, args.seed, features)
-            t = temperature_of(meta, args.checkpoint)
-            cal = calibration_summary(model, data, t, features, diagram=out / "reliability.png",
-                                      title=f"{Path(args.checkpoint).name} on {Path(args.data).name}: {len(data)} windows")
-            report = {"checkpoint": str(args.checkpoint), "weights_sha256": meta["weights_sha256"], "data": args.data,
-                      "classes": meta["classes"], "result": result, "calibration": cal}
-            _write(out / "eval.json", json.dumps(report, indent=2))
-            md = markdown_table({meta.get("train_config", {}).get("mode", "model"): result})
-            masking_figure(out, {meta.get("train_config", {}).get("mode", "model"): result},
-                           f"{Path(args.checkpoint).name} on {Path(args.data).name}: {result['n']} windows")
-            cal_md = (f"Calibration (fused head, 15 equal-width bins): ECE {100 * cal['ece']:.2f}% at the checkpoint's "
-                      f"temperature {t:.3f} ({100 * cal['ece_uncalibrated']:.2f}% at T = 1); mean top-1 confidence "
-                      f"{cal['mean_confidence']:.3f} ({cal['mean_confidence_uncalibrated']:.3f} at T = 1). "
-                      f"Reliability diagram: reliability.png.")
-            _write(out / "eval.md", f"# Recognition on {args.data}\n\nModel {meta['weights_sha256'][:12]}, "
-                   f"{result['n']} windows. Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n\n"
-                   f"{cal_md}\n\n{MASKING_LINK}\n\n![Reliability diagram](reliability.png)\n")
-            print(md)
-            print(cal_md)
-            return 0
+            return _score_checkpoints(args, data, out)
         from sg.recognition.train import TrainConfig, _parse_classes
         modes = [m.strip() for m in args.modes.split(",") if m.strip()]
         bad = sorted(set(modes) - set(TRAINING_MODES))

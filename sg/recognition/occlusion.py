@@ -148,7 +148,7 @@ def corrupt(body: torch.Tensor, hands: torch.Tensor, layout: BodyHandLayout, gen
             ) -> tuple[torch.Tensor, torch.Tensor]:
     """Structured corruption of a batch; ``mode=None`` samples one of ``config.modes`` per window.
 
-    ``ratio`` fixes the random-masking fraction (evaluation R20/R40/R60); otherwise it is drawn
+    ``ratio`` fixes the random-masking fraction (evaluation R10-R40, R60); otherwise it is drawn
     from ``config.random_ratio`` per window.
     """
     n, t = body.shape[:2]

@@ -432,6 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--weight-decay", type=float, default=d.weight_decay, help="weight decay")
     p.add_argument("--warmup-epochs", type=int, default=d.warmup_epochs, help="linear lr warm-up")
     p.add_argument("--seed", type=int, default=d.seed, help="seed for init, order and augmentation")
+    p.add_argument("--cons-warmup-epochs", type=int, default=LossConfig().cons_warmup_epochs,
+                   help="occlusion_consistency: epochs over which the consistency weight ramps to full (E_w, Eq. 5)")
     p.add_argument("--freeze-backbone-epochs", type=int, default=0, help="train only the heads for the first N epochs")
     p.add_argument("--init", "--init-from", dest="init_from", default=None, metavar="CHECKPOINT",
                    help="fine-tune: initialise from this checkpoint's weights (same classes; its architecture wins "
@@ -470,7 +472,8 @@ def main(argv: list[str] | None = None) -> int:
                              momentum=args.momentum, weight_decay=args.weight_decay, warmup_epochs=args.warmup_epochs,
                              seed=args.seed, freeze_backbone_epochs=args.freeze_backbone_epochs,
                              precision=args.precision, device=args.device, threads=args.threads,
-                             classes=_parse_classes(",".join(args.classes), dataset), model=model_cfg)
+                             classes=_parse_classes(",".join(args.classes), dataset), model=model_cfg,
+                             loss=LossConfig(cons_warmup_epochs=args.cons_warmup_epochs))
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
                      progress=not args.quiet,
                      extra_metadata={"dataset_path": str(args.data),

@@ -24,7 +24,7 @@ def test_evaluate_model_columns(small):
     res = evaluate_model(model, small, realizations=3, seed=0)
     assert set(COLUMNS) <= set(res) and res["n"] == len(small)
     assert len(res["clean"]["values"]) == 1 and res["clean"]["std"] == 0
-    for col in ("hand", "arm", "temporal_hand", "r20", "r40", "r60"):
+    for col in ("hand", "arm", "temporal_hand", "r10", "r20", "r30", "r40", "r60"):
         assert len(res[col]["values"]) == 3 and all(0 <= v <= 1 for v in res[col]["values"])
     again = evaluate_model(model, small, realizations=3, seed=0)
     assert again["r40"]["values"] == res["r40"]["values"]
@@ -102,3 +102,24 @@ def test_cli_reports_calibration_with_the_checkpoint_temperature(small, tmp_path
     assert a["ece"] == a["ece_uncalibrated"] == b["ece_uncalibrated"]
     assert b["mean_confidence"] < a["mean_confidence"]
     assert sum(b["reliability"]["count"]) == len(small)
+
+
+def test_cli_scores_several_checkpoints_in_one_table(small, tmp_path, capsys):
+    small.save(tmp_path / "w.npz")
+    paths = []
+    for k, mode in enumerate(("standard", "occlusion_aug")):
+        torch.manual_seed(k)
+        model = DualStreamGCN(ModelConfig.small(), 3)
+        paths.append(str(tmp_path / f"{mode}.safetensors"))
+        save_checkpoint(paths[-1], model, {"classes": list(small.classes), "layout": "hri53",
+                                           "model_config": model.config.to_dict(), "train_config": {"mode": mode}})
+    out = tmp_path / "t6"
+    assert main(["--data", str(tmp_path / "w.npz"), "--out", str(out), "--checkpoint", *paths,
+                 "--realizations", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "| Standard |" in printed and "| Occlusion Aug. |" in printed
+    report = json.loads((out / "eval.json").read_text())
+    assert [m["row"] for m in report["models"]] == ["standard", "occlusion_aug"]
+    assert "result" not in report
+    assert (out / "masking_curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "reliability_1.png").exists()
