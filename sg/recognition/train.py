@@ -352,7 +352,7 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
             loss.backward()
             optimizer.step()
             sums["loss"] += parts["total"] * b
-            sums["correct"] += int((clean[0].argmax(-1) == y).sum())   # one host sync per step
+            sums["correct"] += int((clean[0].argmax(-1) == y).sum())
             sums["seen"] += b
             if progress:
                 bar.set_postfix(loss=f"{sums['loss'] / sums['seen']:.3f}", acc=f"{sums['correct'] / sums['seen']:.3f}")
@@ -379,6 +379,7 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
         return last
     final_meta = dict(base_meta, history=history, epochs_done=config.epochs)
     model.cpu()                                    # calibration and the saved model run on the CPU
+    bf16 = use_bf16(config.precision)
     if val_data is not None:
         final_meta["val_acc"] = evaluate_prepared(model, val_data, layout, config.features, bf16=bf16)
         from sg.recognition.calibration import calibrate_model

@@ -166,3 +166,15 @@ def test_cli_init_option(data, tmp_path, capsys):
     assert main(args + ["--out", str(tmp_path / "r2"), "--init", first["checkpoint"]]) == 0
     meta = read_metadata(json.loads(capsys.readouterr().out)["checkpoint"])
     assert meta["init_from"] == first["checkpoint"] and "--init" in meta["command"]
+
+
+def test_device_setting_is_checked_and_recorded(data, tmp_path):
+    train_ds, _ = data
+    with pytest.raises(TrainConfigError, match="device"):
+        TrainConfig(device="tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(TrainConfigError, match="no CUDA device"):
+            train(train_ds, _cfg(epochs=1, device="cuda"), tmp_path / "gpu", progress=False)
+    path = train(train_ds, _cfg(epochs=1, device="auto"), tmp_path / "auto", progress=False)
+    expected = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "cpu"
+    assert read_metadata(path)["device"] == expected
