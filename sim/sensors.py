@@ -6,22 +6,29 @@ is occluded when the ray stops clearly before it (by the avatar's own body, a pr
 person or the robot's arm), and out of frame when it projects outside the image or behind the
 camera. The noise model stands in for RTMW-l (256x192 input, SimCC split ratio 2, COCO-WholeBody
 v1 whole AP 66.0; docs/hardware.md, "RTMW whole-body pose (ONNX)"). Its per-part figures are our modelling choices (see
-``PoseNoiseConfig``), sized to the crop resolution that model sees, not fitted to data.
+``PoseNoiseConfig``), sized to the crop resolution that model sees, not fitted to data. Optionally
+(``PoseNoiseConfig.from_fit``, ``WorldConfig(noise_model="fitted")``) detections, errors and confidences are drawn
+instead from a fit to the pixel sensor (MediaPipe Holistic) that ``sim.calibrate`` writes (``load_fit`` reads it).
 """
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.special import ndtr, stdtrit
 
 from sg.core import skeleton as sk
 from sg.core.types import Detections, Frame, PersonPose, Track
 from sim.avatar import KEYPOINT_TOLERANCE
 
 SENSING_MODES = ("rendered", "ground-truth", "pixels")  # pixels: MediaPipe on the RGB (sim.pixel_sensor)
+NOISE_MODELS = ("modelled", "fitted")   # the rendered sensor's noise: PoseNoiseConfig's figures, or the fit file
 
 
 def sensing_unavailable(mode: str) -> str | None:
@@ -42,6 +49,133 @@ _PART[sk.FEET], _PART[sk.FACE], _PART[sk.LEFT_HAND], _PART[sk.RIGHT_HAND] = 1, 2
 
 class SensorError(ValueError):
     """A sensor configuration is invalid."""
+
+
+# --- a noise model fitted to the pixel sensor (sim.calibrate writes it; docs/sensing.md, "Fitting the rendered sensor") ---
+
+FIT_FORMAT = "sg-sensor-fit/1"
+FIT_PARTS = ("body", "feet", "face", "hands")
+REFERENCE_DISTANCE = 2.5   # metres: the fitted error scale is given here (scale_log's c0)
+DEFAULT_FIT_PATH = Path(__file__).resolve().parent.parent / "assets" / "sensors" / "fitted_mediapipe.json"
+# A frame's five detection rows (the two hands apart), each with its slice and the part whose fit it uses.
+_FIT_ROWS = ((sk.BODY, 0), (sk.FEET, 1), (sk.FACE, 2), (sk.LEFT_HAND, 3), (sk.RIGHT_HAND, 3))
+_PART_SIZES = {"body": 17, "feet": 6, "face": 68, "hands": 21}
+
+
+@dataclass(frozen=True)
+class PartFit:
+    """One part's fitted detection, 2-D error and confidence (distances d in metres, errors in pixels)."""
+
+    detect_distance: tuple[float, ...]  # P(found | in frame, d, and for parts other than the body: the body found),
+    detect_rate: tuple[float, ...]      # binned: linear between these distances (m), constant beyond them
+    detect_out_of_frame: float          # P(found) when less than half the part is in frame
+    loss_hazard: float                  # P(missed | found one 30-fps frame before), as measured (reported)
+    recovery: float                     # P(found | missed one 30-fps frame before): how long a miss lasts
+    dof: float                          # each axis of the error: Student-t with this many degrees of freedom ...
+    scale_log: tuple[float, float]      # ... and scale exp(c0 + c1 log(d / REFERENCE_DISTANCE)) px
+    ar1: float                          # lag-one correlation at 30 fps of the error's normal scores
+    point_bias: tuple[tuple[float, float], ...]   # per point of the part (a hand's 21 for both hands): its mean
+                                                  # offset in units of the scale (MediaPipe's joints are not COCO's)
+    conf_edges: tuple[float, ...]       # inner edges (px) of the error bins ...
+    conf_mean: tuple[float, ...]        # ... and the mean and spread of the confidence in each bin
+    conf_std: tuple[float, ...]
+
+    def detect_p(self, d: float) -> float:
+        """Probability of finding the part in frame at distance d."""
+        return float(np.interp(d, self.detect_distance, self.detect_rate))
+
+    def scale(self, d: float) -> float:
+        """Student-t scale of each axis of the error at distance d, pixels."""
+        c0, c1 = self.scale_log
+        return float(math.exp(c0 + c1 * math.log(max(d, 0.1) / REFERENCE_DISTANCE)))
+
+
+@dataclass(frozen=True)
+class SensorFit:
+    """The fitted file: a ``PartFit`` per ``FIT_PARTS`` entry, the hand swap rate, and where it came from."""
+
+    parts: tuple[PartFit, PartFit, PartFit, PartFit]
+    hand_swap_rate: float               # per found hand and frame: it is reported on the other hand
+    path: str
+
+
+def _field(where: str, obj, key: str):
+    if not isinstance(obj, dict) or key not in obj:
+        raise SensorError(f"{where}: missing field {key!r}")
+    return obj[key]
+
+
+def _number(where: str, obj, key: str, lo: float, hi: float) -> float:
+    v = _field(where, obj, key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi:
+        raise SensorError(f"{where}: field {key!r} must be a finite number in [{lo:g}, {hi:g}], got {v!r}")
+    return float(v)
+
+
+def _numbers(where: str, obj, key: str, n: int | None, lo: float, hi: float) -> tuple[float, ...]:
+    v = _field(where, obj, key)
+    if not isinstance(v, list) or (n is not None and len(v) != n):
+        raise SensorError(f"{where}: field {key!r} must be a list of {n if n is not None else 'some'} numbers, got {v!r}")
+    return tuple(_number(where, {f"{key}[{k}]": x}, f"{key}[{k}]", lo, hi) for k, x in enumerate(v))
+
+
+def _pairs(where: str, obj, key: str, n: int) -> tuple[tuple[float, float], ...]:
+    v = _field(where, obj, key)
+    if not isinstance(v, list) or len(v) != n:
+        raise SensorError(f"{where}: field {key!r} must be a list of {n} [x, y] pairs, got {type(v).__name__} "
+                          f"of {len(v) if isinstance(v, list) else '?'}")
+    return tuple(_numbers(where, {f"{key}[{k}]": xy}, f"{key}[{k}]", 2, -100.0, 100.0) for k, xy in enumerate(v))
+
+
+def validate_fit(data, path: str = "<fit>") -> SensorFit:
+    """A parsed fit file -> ``SensorFit``; SensorError naming the file and the field otherwise."""
+    if not isinstance(data, dict) or data.get("format") != FIT_FORMAT:
+        got = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise SensorError(f"{path}: field 'format' must be {FIT_FORMAT!r}, got {got!r}")
+    ref = _number(path, data, "reference_distance_m", 0.0, 100.0)
+    if ref != REFERENCE_DISTANCE:
+        raise SensorError(f"{path}: field 'reference_distance_m' must be {REFERENCE_DISTANCE}, got {ref}")
+    parts_in = _field(path, data, "parts")
+    parts = []
+    for name in FIT_PARTS:
+        part = _field(f"{path}: parts", parts_in, name)
+        where = f"{path}: parts.{name}"
+        det, err, conf = (_field(where, part, k) for k in ("detection", "error", "confidence"))
+        dd = _numbers(f"{where}.detection", det, "distance_m", None, 0.0, 100.0)
+        if not dd or any(b <= a for a, b in zip(dd, dd[1:])):
+            raise SensorError(f"{where}.detection: field 'distance_m' must be non-empty and increase, got {list(dd)}")
+        edges = _numbers(f"{where}.confidence", conf, "edges_px", None, 0.0, 1e4)
+        if any(b <= a for a, b in zip(edges, edges[1:])):
+            raise SensorError(f"{where}.confidence: field 'edges_px' must increase, got {list(edges)}")
+        k = len(edges) + 1
+        parts.append(PartFit(
+            detect_distance=dd,
+            detect_rate=_numbers(f"{where}.detection", det, "rate", len(dd), 0.0, 1.0),
+            detect_out_of_frame=_number(f"{where}.detection", det, "out_of_frame", 0.0, 1.0),
+            loss_hazard=_number(f"{where}.detection", det, "loss_hazard", 0.0, 1.0),
+            recovery=_number(f"{where}.detection", det, "recovery", 0.0, 1.0),
+            dof=_number(f"{where}.error", err, "dof", 0.5, 1000.0),
+            scale_log=_numbers(f"{where}.error", err, "scale_log", 2, -20.0, 20.0),
+            ar1=_number(f"{where}.error", err, "ar1", -0.999, 0.999),
+            point_bias=_pairs(f"{where}.error", err, "point_bias", _PART_SIZES[name]),
+            conf_edges=edges,
+            conf_mean=_numbers(f"{where}.confidence", conf, "mean", k, 0.0, 1.0),
+            conf_std=_numbers(f"{where}.confidence", conf, "std", k, 0.0, 1.0)))
+    swap = _number(f"{path}: hands", _field(path, data, "hands"), "swap_rate", 0.0, 1.0)
+    return SensorFit(tuple(parts), swap, str(path))
+
+
+def load_fit(path: str | Path = DEFAULT_FIT_PATH) -> SensorFit:
+    """Read and validate a fit file (``sim.calibrate`` writes them); SensorError naming the file and field."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SensorError(f"{path}: cannot read the sensor fit ({exc.strerror or exc}); "
+                          f"`python -m sim.calibrate` writes one") from exc
+    except json.JSONDecodeError as exc:
+        raise SensorError(f"{path}: not JSON (line {exc.lineno}: {exc.msg})") from exc
+    return validate_fit(data, str(path))
 
 
 @dataclass(frozen=True)
@@ -73,6 +207,14 @@ class PoseNoiseConfig:
     face_angle_sigma: float = 0.05    # yaw/pitch noise (normalised units)
     depth_rel_sigma: float = 0.01     # D435-like depth error: 1 % of distance per metre
     crop_input_height: int = 256
+    # None: the modelled noise above. A SensorFit (``from_fit``): keypoint detection, error and confidence are
+    # drawn from the fit to the pixel sensor instead; the face angles, depth and occlusion settings still apply.
+    fit: SensorFit | None = None
+
+    @classmethod
+    def from_fit(cls, path: str | Path = DEFAULT_FIT_PATH, **overrides) -> "PoseNoiseConfig":
+        """The noise fitted to MediaPipe Holistic by ``sim.calibrate`` (default: assets/sensors/fitted_mediapipe.json)."""
+        return cls(fit=load_fit(path), **overrides)
 
 
 @dataclass(frozen=True)
@@ -259,7 +401,8 @@ class ProjectedPoseSensor:
             raise SensorError(f"ProjectedPoseSensor.mode: unknown mode {mode!r}; known: {', '.join(SENSING_MODES)}")
         self._world, self.noise, self.mode = world, noise, mode
         self.rng = np.random.default_rng(seed)
-        self._prev: dict[int, tuple[float, np.ndarray]] = {}
+        # Per person, the last frame's state: (t, uv) for the modelled noise; (t, normal scores, found) for the fitted.
+        self._prev: dict[int, tuple] = {}
 
     def reset(self, seed: int | None = None) -> None:
         """Forget motion history; reseed when given a seed."""
@@ -296,7 +439,7 @@ class ProjectedPoseSensor:
             face = ob.face.copy()
             face[2] *= float(ob.in_frame[sk.FACE].mean() > 0.5)
             return PersonPose(track_id, kp.astype(np.float32), face.astype(np.float32), box, ob.distance)
-        kp = self._noisy_keypoints(i, ob, w, h)
+        kp = self._noisy_keypoints(i, ob, w, h) if self.noise.fit is None else self._fitted_keypoints(i, ob, w, h)
         cfg = self.noise
         face_conf = float(np.mean(kp[sk.FACE, 2])) * ob.face[2]
         face = np.array([ob.face[0] + self.rng.normal(0, cfg.face_angle_sigma),
@@ -333,6 +476,64 @@ class ProjectedPoseSensor:
         uv = np.round(uv / step) * step
         uv = np.clip(uv, 0, [w - 1, h - 1])
         return np.concatenate([uv, np.clip(conf, 0, 1)[:, None]], axis=1)
+
+    def _fitted_keypoints(self, i: int, ob: PersonObservation, w: int, h: int) -> np.ndarray:
+        """(133, 3) keypoints with detection, error and confidence drawn from ``noise.fit`` (docs/sensing.md)."""
+        cfg, fit, rng = self.noise, self.noise.fit, self.rng
+        t, d = self._world.t, ob.distance
+        state = self._prev.get(i)
+        if state is not None and not 0 < t - state[0] < 0.2:   # a gap: the estimator starts afresh
+            state = None
+        own = np.zeros(len(_FIT_ROWS), dtype=bool)   # each part's chain (before the body's veto below)
+        u = rng.random(len(_FIT_ROWS))
+        for r, (sl, part) in enumerate(_FIT_ROWS):
+            pf = fit.parts[part]
+            p = pf.detect_p(d) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
+            if state is None or p <= 0.0 or p >= 1.0:
+                q = p
+            else:   # a two-state Markov chain: misses end at the fitted recovery rate, found p of the time
+                back = min(pf.recovery, p / (1.0 - p))
+                q = 1.0 - back * (1.0 - p) / p if state[2][r] else back
+            own[r] = u[r] < q
+        found = own if own[0] else np.zeros_like(own)   # Holistic finds hands and face only on a pose it found
+        rho = np.array([fit.parts[part].ar1 for _, part in _FIT_ROWS])
+        eps = rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2))
+        z = eps
+        if state is not None:
+            r_pt = np.empty(sk.NUM_WHOLEBODY)
+            for (sl, _), rr in zip(_FIT_ROWS, rho):
+                r_pt[sl] = rr
+            z = r_pt[:, None] * state[1] + np.sqrt(1.0 - r_pt ** 2)[:, None] * eps
+        self._prev[i] = (t, z, own)
+        # Each axis: the point's offset plus a Student-t with the fitted dof, times the scale at d; the t comes from
+        # the AR(1) normal scores through the t quantile (a Gaussian copula), so the marginal stays exactly t.
+        err = np.empty((sk.NUM_WHOLEBODY, 2))
+        for sl, part in _FIT_ROWS:
+            pf = fit.parts[part]
+            t_draw = stdtrit(pf.dof, np.clip(ndtr(z[sl]), 1e-12, 1 - 1e-12))
+            err[sl] = pf.scale(d) * (np.asarray(pf.point_bias) + t_draw)
+        occluded = ob.in_frame & ~ob.visible
+        err[occluded] *= cfg.occluded_sigma_mult
+        base = ob.uv.copy()
+        swap = rng.random(2) < fit.hand_swap_rate
+        for k, (hand, other) in enumerate(((sk.LEFT_HAND, sk.RIGHT_HAND), (sk.RIGHT_HAND, sk.LEFT_HAND))):
+            if swap[k] and found[3 + k]:   # the hand is reported where the other hand is
+                base[hand] = ob.uv[other]
+        uv = np.clip(base + err, 0, [w - 1, h - 1])
+        mag = np.linalg.norm(err, axis=1)
+        conf = np.zeros(sk.NUM_WHOLEBODY)
+        jitter = rng.normal(0, 1, sk.NUM_WHOLEBODY)
+        for sl, part in _FIT_ROWS:
+            pf = fit.parts[part]
+            b = np.searchsorted(np.asarray(pf.conf_edges), mag[sl])
+            conf[sl] = np.asarray(pf.conf_mean)[b] + np.asarray(pf.conf_std)[b] * jitter[sl]
+        conf = np.where(occluded, rng.uniform(*cfg.occluded_conf, sk.NUM_WHOLEBODY), conf)
+        conf = np.where(ob.in_frame, conf, rng.uniform(*cfg.out_conf, sk.NUM_WHOLEBODY))
+        conf = np.clip(conf, 0.01, 1.0)   # a found point keeps some confidence: the part counts as found
+        for r, (sl, _) in enumerate(_FIT_ROWS):
+            if not found[r]:
+                conf[sl] = 0.0
+        return np.concatenate([uv, conf[:, None]], axis=1)
 
     def _spurious(self, track: Track, size: tuple[int, int]) -> PersonPose:
         """What a whole-body estimator returns on a box with nobody in it: scattered, low-confidence points."""

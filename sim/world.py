@@ -43,9 +43,9 @@ from sim.g1 import CAMERAS, PELVIS, STAND_PELVIS_Z  # noqa: E402
 from sim.lidar import LidarConfig, SimLidar  # noqa: E402
 from sim.robot import SimLink, SimLinkConfig, robot_config  # noqa: E402
 from sim.scene import SUPPORT_BODY, VARIANTS, PropSpec, build_scene  # noqa: E402
-from sim.sensors import (SENSING_MODES, DetectorConfig, PersonObservation, PoseNoiseConfig,  # noqa: E402
-                         ProjectedPoseSensor, SegmentationDetector, match_boxes, observe_person,
-                         reference_boxes)
+from sim.sensors import (NOISE_MODELS, SENSING_MODES, DetectorConfig, PersonObservation,  # noqa: E402
+                         PoseNoiseConfig, ProjectedPoseSensor, SegmentationDetector, load_fit, match_boxes,
+                         observe_person, reference_boxes)
 
 _MAX_SUBSTEP_S = 0.002
 
@@ -80,6 +80,8 @@ class WorldConfig:
     walk_speed: float = 1.0              # m/s for PersonSpec.walk_in
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
+    noise_model: str = "modelled"        # or "fitted": the rendered sensor draws detections, errors and confidences from
+                                         # the fit to the pixel sensor (assets/sensors/fitted_mediapipe.json, sim.calibrate)
     link: SimLinkConfig = field(default_factory=SimLinkConfig)
     lidar: LidarConfig | None = field(default_factory=LidarConfig)  # None: a G1 without its head lidar (camera only)
     robot: G1RobotConfig = field(default_factory=G1RobotConfig)  # its camera geometry is the head camera's
@@ -99,6 +101,8 @@ class WorldConfig:
             raise WorldError(f"WorldConfig.light_scale: {self.light_scale} outside 0.05..3")
         if self.max_people < 1:
             raise WorldError(f"WorldConfig.max_people: must be >= 1, got {self.max_people}")
+        if self.noise_model not in NOISE_MODELS:
+            raise WorldError(f"WorldConfig.noise_model: {self.noise_model!r} is not one of {', '.join(NOISE_MODELS)}")
 
 
 @dataclass(frozen=True)
@@ -213,7 +217,8 @@ class World:
                                                               seed=int(seeds[0].generate_state(1)[0]))
         else:
             self.detector = SegmentationDetector(self, config.detector, config.sensing, seed=int(seeds[0].generate_state(1)[0]))
-            self.pose_estimator = ProjectedPoseSensor(self, config.noise, config.sensing,
+            noise = config.noise if config.noise_model == "modelled" else replace(config.noise, fit=load_fit())
+            self.pose_estimator = ProjectedPoseSensor(self, noise, config.sensing,
                                                       seed=int(seeds[1].generate_state(1)[0]))
         self._rng = np.random.default_rng(seeds[2])
         self.lidar = None if config.lidar is None else SimLidar(self, config.lidar, seed=int(seeds[3].generate_state(1)[0]))

@@ -1,0 +1,185 @@
+"""sim.calibrate: the fit recovers known parameters, the fit file is validated, the fitted rendered sensor follows it."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.special import ndtr, stdtrit
+
+from sg.core import skeleton as sk
+from sim.calibrate import FOUND_ROWS, fit_document, fit_pairs, main
+from sim.sensors import FIT_PARTS, PoseNoiseConfig, SensorError, load_fit
+
+TRUE = {"a": 1.0, "b": -1.5, "dof": 4.0, "scale_25": 3.0, "c1": -0.8, "ar1": 0.7, "swap": 0.05, "nose_bias": (2.0, -1.0)}
+
+
+def _synthetic_pairs(clips: int = 60, frames: int = 30, seed: int = 0) -> dict:
+    """Pairs drawn from the fitted model's own form with the parameters in TRUE (every point in frame and visible)."""
+    rng = np.random.default_rng(seed)
+    n = clips * frames
+    clip = np.repeat(np.arange(clips), frames).astype(np.int32)
+    frame = np.tile(np.arange(frames), clips).astype(np.int32)
+    dist = np.repeat(rng.uniform(1.5, 4.0, clips), frames)
+    truth = np.zeros((n, sk.NUM_WHOLEBODY, 2))
+    truth[:] = rng.uniform([250, 100], [390, 400], (sk.NUM_WHOLEBODY, 2))
+    truth[:, sk.LEFT_HAND] = rng.uniform([420, 200], [460, 240], (21, 2))    # the hands well apart
+    truth[:, sk.RIGHT_HAND] = rng.uniform([180, 200], [220, 240], (21, 2))
+    # errors: AR(1) normal scores within a clip, through the t quantile, scaled by distance
+    z = rng.normal(size=(n, sk.NUM_WHOLEBODY, 2))
+    for k in range(1, frames):
+        rows = frame == k
+        z[rows] = TRUE["ar1"] * z[np.flatnonzero(rows) - 1] + math.sqrt(1 - TRUE["ar1"] ** 2) * z[rows]
+    scale = TRUE["scale_25"] * (dist / 2.5) ** TRUE["c1"]
+    err = scale[:, None, None] * stdtrit(TRUE["dof"], ndtr(z))
+    err[:, 0] += scale[:, None] * np.array(TRUE["nose_bias"])   # one point sits off, in units of the scale
+    p = 1 / (1 + np.exp(-(TRUE["a"] + TRUE["b"] * (dist - 2.5))))
+    found = np.ones((n, len(FOUND_ROWS)), dtype=bool)
+    found[:, 3] = rng.random(n) < p
+    found[:, 4] = rng.random(n) < p
+    base = truth.copy()
+    swapped = found[:, 3] & (rng.random(n) < TRUE["swap"])
+    base[np.ix_(swapped, np.arange(sk.LEFT_HAND.start, sk.LEFT_HAND.stop))] = truth[swapped][:, sk.RIGHT_HAND]
+    estimate = base + err
+    mag = np.linalg.norm(err, axis=2)
+    conf = np.clip(0.95 - 0.02 * mag, 0.05, 1.0)   # confidence falls with the error
+    for r, sl in ((3, sk.LEFT_HAND), (4, sk.RIGHT_HAND)):
+        conf[~found[:, r], sl] = 0.0
+    ones = np.ones((n, sk.NUM_WHOLEBODY), dtype=bool)
+    return {"truth": truth.astype(np.float32), "estimate": estimate.astype(np.float32), "conf": conf.astype(np.float32),
+            "visible": ones, "in_frame": ones, "found": found, "distance": dist.astype(np.float32),
+            "clip": clip, "frame": frame}
+
+
+def test_the_fit_recovers_known_parameters():
+    fit, counts = fit_pairs(_synthetic_pairs())
+    for part in ("body", "hands"):
+        e = fit["parts"][part]["error"]
+        assert e["dof"] == pytest.approx(TRUE["dof"], rel=0.2), part
+        assert math.exp(e["scale_log"][0]) == pytest.approx(TRUE["scale_25"], rel=0.05), part
+        assert e["scale_log"][1] == pytest.approx(TRUE["c1"], abs=0.08), part
+        assert e["ar1"] == pytest.approx(TRUE["ar1"], abs=0.05), part
+    assert fit["parts"]["body"]["error"]["point_bias"][0] == pytest.approx(TRUE["nose_bias"], abs=0.25)
+    assert np.abs(fit["parts"]["body"]["error"]["point_bias"][1:]).max() < 0.2
+    det = fit["parts"]["hands"]["detection"]
+    centres = np.array(det["distance_m"])
+    logistic = 1 / (1 + np.exp(-(TRUE["a"] + TRUE["b"] * (centres - 2.5))))
+    assert np.allclose(det["rate"], logistic, atol=0.08)    # per 0.5 m bin: the curve's value near its centre
+    assert det["rate"][0] > det["rate"][-1] + 0.4
+    assert min(fit["parts"]["body"]["detection"]["rate"]) > 0.99   # always found
+    assert fit["hands"]["swap_rate"] == pytest.approx(TRUE["swap"] / 2, abs=0.015)   # left hands only: half the hand-frames
+    conf = fit["parts"]["body"]["confidence"]
+    assert conf["mean"][0] > conf["mean"][-1]                 # confidence falls with the error bin ...
+    lo = conf["edges_px"][0] / 2
+    assert conf["mean"][0] == pytest.approx(0.95 - 0.02 * lo, abs=0.03)   # ... at the generated slope
+    assert counts["body"]["points"] == 60 * 30 * 17
+
+
+def _fit_file(tmp_path, name="fit.json", scale=2.0, rate=1.0, **edit):
+    doc = fit_document(_synthetic_pairs(clips=8, frames=10), "tests")
+    for part in FIT_PARTS:
+        det = doc["parts"][part]["detection"]
+        det.update(rate=[rate] * len(det["distance_m"]), out_of_frame=rate, loss_hazard=0.0, recovery=1.0)
+        doc["parts"][part]["error"].update(dof=50.0, scale_log=[math.log(scale), 0.0], ar1=0.0,
+                                           point_bias=[[0.0, 0.0]] * len(doc["parts"][part]["error"]["point_bias"]))
+    doc["hands"]["swap_rate"] = 0.0
+    for dotted, value in edit.items():
+        *keys, last = dotted.split("__")
+        node = doc
+        for k in keys:
+            node = node[k]
+        if value is None:
+            del node[last]
+        else:
+            node[last] = value
+    path = tmp_path / name
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_the_loader_refuses_a_bad_file_naming_the_field(tmp_path):
+    assert load_fit(_fit_file(tmp_path)).parts[3].dof == 50.0
+    bad = _fit_file(tmp_path, "bad.json", parts__hands__error__dof=-1.0)
+    with pytest.raises(SensorError, match=r"bad\.json: parts\.hands\.error: field 'dof'"):
+        load_fit(bad)
+    gone = _fit_file(tmp_path, "gone.json", parts__face__confidence__std=None)
+    with pytest.raises(SensorError, match=r"gone\.json: parts\.face\.confidence: missing field 'std'"):
+        load_fit(gone)
+    short = _fit_file(tmp_path, "short.json", parts__body__confidence__mean=[0.5])
+    with pytest.raises(SensorError, match=r"short\.json: parts\.body\.confidence: field 'mean'"):
+        PoseNoiseConfig.from_fit(short)
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(SensorError, match=r"junk\.json: not JSON"):
+        load_fit(tmp_path / "junk.json")
+    with pytest.raises(SensorError, match=r"absent\.json: cannot read"):
+        load_fit(tmp_path / "absent.json")
+
+
+def test_the_cli_exits_2_with_one_line_on_a_bad_setting(capsys):
+    assert main(["--frames", "1", "--pairs", "unused.npz"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--frames" in err[0]
+
+
+def _body_errors(noise, recording, frames=12, distance=2.5):
+    from sim.world import PersonSpec, World, WorldConfig
+
+    world = World(WorldConfig(noise=noise, robot_dynamics=False, lidar=None, max_people=1), seed=3)
+    try:
+        world.reset([PersonSpec(recording, distance, 0.0)], seed=3)
+        mags, hand_conf = [], []
+        for _ in range(frames):
+            world.step()
+            kp = world.pose_estimator.pose_of(0).keypoints
+            ob = world.observation(0)
+            vis = ob.visible[sk.BODY]
+            mags.append(np.linalg.norm(kp[sk.BODY, :2] - ob.uv[sk.BODY], axis=1)[vis])
+            hand_conf.append(kp[sk.RIGHT_HAND, 2])
+        return np.concatenate(mags), np.array(hand_conf)
+    finally:
+        world.close()
+
+
+def _mean_body_offset(noise, recording, frames=8):
+    from sim.world import PersonSpec, World, WorldConfig
+
+    with World(WorldConfig(noise=noise, robot_dynamics=False, lidar=None, max_people=1), seed=3) as world:
+        world.reset([PersonSpec(recording, 2.5, 0.0)], seed=3)
+        dx = []
+        for _ in range(frames):
+            world.step()
+            kp, ob = world.pose_estimator.pose_of(0).keypoints, world.observation(0)
+            vis = ob.visible[sk.BODY]
+            dx.append((kp[sk.BODY, 0] - ob.uv[sk.BODY, 0])[vis])
+        return float(np.mean(np.concatenate(dx)))
+
+
+def test_the_fitted_rendered_sensor_follows_the_file(tmp_path, standing_recording):
+    small, _ = _body_errors(PoseNoiseConfig.from_fit(_fit_file(tmp_path, "s.json", scale=2.0)), standing_recording)
+    large, _ = _body_errors(PoseNoiseConfig.from_fit(_fit_file(tmp_path, "l.json", scale=8.0)), standing_recording)
+    # Two near-Gaussian axes of scale s: the error magnitude's median is s * sqrt(2 ln 2).
+    assert np.median(small) == pytest.approx(2.0 * 1.177, rel=0.25)
+    assert np.median(large) == pytest.approx(8.0 * 1.177, rel=0.25)
+    _, hand_conf = _body_errors(PoseNoiseConfig.from_fit(_fit_file(tmp_path, "m.json", rate=0.0)),
+                                standing_recording, frames=4)
+    assert np.all(hand_conf == 0.0)   # never found: zero confidence on every point
+    shifted = _fit_file(tmp_path, "b.json", scale=2.0, parts__body__error__point_bias=[[3.0, 0.0]] * 17)
+    mean_dx = _mean_body_offset(PoseNoiseConfig.from_fit(shifted), standing_recording)
+    assert mean_dx == pytest.approx(6.0, abs=1.0)   # 3 scales of 2 px to the right
+    default, _ = _body_errors(PoseNoiseConfig(), standing_recording, frames=4)
+    assert PoseNoiseConfig().fit is None and len(default)
+
+
+def test_world_noise_model_fitted_loads_the_shipped_fit_and_modelled_stays_the_default():
+    from sim.sensors import DEFAULT_FIT_PATH
+    from sim.world import World, WorldConfig, WorldError
+
+    assert WorldConfig().noise_model == "modelled"
+    with pytest.raises(WorldError, match="noise_model"):
+        WorldConfig(noise_model="learned")
+    assert load_fit(DEFAULT_FIT_PATH).hand_swap_rate >= 0.0   # the shipped file validates
+    with World(WorldConfig(noise_model="fitted", robot_dynamics=False, lidar=None, max_people=1)) as world:
+        assert world.pose_estimator.noise.fit is not None
+        assert world.pose_estimator.noise.occluded_sigma_mult == PoseNoiseConfig().occluded_sigma_mult
