@@ -24,6 +24,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.special import ndtr, stdtrit
 
 from sg.core import skeleton as sk
+from sg.core.assets import ASSETS
 from sg.core.types import Detections, Frame, PersonPose, Track
 from sim.avatar import KEYPOINT_TOLERANCE
 
@@ -56,7 +57,7 @@ class SensorError(ValueError):
 FIT_FORMAT = "sg-sensor-fit/1"
 FIT_PARTS = ("body", "feet", "face", "hands")
 REFERENCE_DISTANCE = 2.5   # metres: the fitted error scale is given here (scale_log's c0)
-DEFAULT_FIT_PATH = Path(__file__).resolve().parent.parent / "assets" / "sensors" / "fitted_mediapipe.json"
+DEFAULT_FIT_PATH = ASSETS / "sensors" / "fitted_mediapipe.json"
 # A frame's five detection rows (the two hands apart), each with its slice and the part whose fit it uses.
 _FIT_ROWS = ((sk.BODY, 0), (sk.FEET, 1), (sk.FACE, 2), (sk.LEFT_HAND, 3), (sk.RIGHT_HAND, 3))
 _PART_SIZES = {"body": 17, "feet": 6, "face": 68, "hands": 21}
