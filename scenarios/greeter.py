@@ -32,7 +32,8 @@ from sg.core.io import atomic_write_text
 from sg.core.machine import describe_machine
 from sg.core.types import ALL_CLASSES
 from sg.runtime.backends import CheckpointMissing, load_recognizer
-from sim.sensors import SENSING_MODES
+from sim.scene import AVATAR_KINDS
+from sim.sensors import NOISE_MODELS, SENSING_MODES
 from sim.world import WorldConfig
 
 
@@ -330,6 +331,10 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
                         "ground-truth: projected keypoints without occlusion or noise, to separate recognizer "
                         "errors from perception errors; pixels: MediaPipe Holistic on the rendered RGB (one person, "
                         "needs the pixels extra)")
+    p.add_argument("--avatar", choices=AVATAR_KINDS, default="capsule",
+                   help="what the camera sees of people: capsules, or skinned MakeHuman people (docs/sensing.md)")
+    p.add_argument("--noise-model", choices=NOISE_MODELS, default="modelled",
+                   help="rendered sensing: the modelled noise, or the noise fitted to MediaPipe (sim.calibrate)")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors with .json metadata)")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as deployed in the paper), onnx (ONNX Runtime, faster "
@@ -404,8 +409,13 @@ def config_from_args(args: argparse.Namespace, explicit: Collection[str] = froze
                            seed=args.seed, workers=args.workers or os.cpu_count() or 1, sensing=args.sensing,
                            checkpoint=args.checkpoint, backend=args.backend, policy=_policy_params(args),
                            recordings=args.recordings, pool=args.pool, rerun=args.rerun, video=args.video,
-                           out=args.out, mine=args.mine)
-    return apply_scenario(config, load_scenario(args.scenario), explicit) if args.scenario else config
+                           out=args.out, mine=args.mine,
+                           world=WorldConfig(avatar=args.avatar, noise_model=args.noise_model))
+    if not args.scenario:
+        return config
+    config = apply_scenario(config, load_scenario(args.scenario), explicit)
+    looks = {key: getattr(args, key) for key in ("avatar", "noise_model") if key in explicit}   # flags win
+    return replace(config, world=replace(config.world, **looks)) if looks else config
 
 
 def main(argv: Sequence[str] | None = None) -> int:

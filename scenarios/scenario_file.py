@@ -32,7 +32,8 @@ from scenarios.faults.plan import FAULTS
 from scenarios.trial import BystanderConfig, ProtocolError, TrialConfig
 from sg.control.safety import SOCIAL_DISTANCE_M
 from sg.core.types import ALL_CLASSES
-from sim.scene import PROP_KINDS, VARIANTS, PropSpec
+from sim.scene import AVATAR_KINDS, PROP_KINDS, VARIANTS, PropSpec
+from sim.sensors import NOISE_MODELS
 from sim.world import WorldConfig
 
 SHIPPED_PACKAGE = "scenarios.conditions"
@@ -298,7 +299,8 @@ def _trial(label: str, top: _Table, placement: Any, timing: Any) -> TrialConfig:
 
 
 def _world(label: str, data: Any, people: int) -> WorldConfig:
-    w = _Table(label, "world", data, ("variant", "light_scale", "light_jitter", "walk_speed_m_s", "props"))
+    w = _Table(label, "world", data, ("variant", "light_scale", "light_jitter", "walk_speed_m_s", "avatar", "noise_model",
+                                      "props"))
     d = WorldConfig()
     props = []
     for k, entry in enumerate(w.table_list("props")):
@@ -311,6 +313,8 @@ def _world(label: str, data: Any, people: int) -> WorldConfig:
                        light_scale=w.number("light_scale", d.light_scale, 0.05, 3.0),
                        light_jitter=w.number("light_jitter", d.light_jitter, 0.0, 0.9),
                        walk_speed=w.number("walk_speed_m_s", d.walk_speed, 0.0, 3.0, lo_open=True, unit="m/s"),
+                       avatar=w.choice("avatar", d.avatar, AVATAR_KINDS),
+                       noise_model=w.choice("noise_model", d.noise_model, NOISE_MODELS),
                        max_people=max(d.max_people, people))   # avatar slots up front: no recompiling mid-run
 
 

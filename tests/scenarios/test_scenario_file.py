@@ -151,6 +151,19 @@ def test_the_run_sensing_reaches_the_scenario_world():
     assert config.world.sensing == "ground-truth" and config.world.props[0].kind == "pillar"
 
 
+def test_the_avatar_and_noise_model_come_from_the_file_or_the_flags(tmp_path):
+    path = write(tmp_path, '[world]\navatar = "mesh"\nnoise_model = "fitted"\n', "looks.toml")
+    config = greeter_config("--scenario", path)
+    assert (config.world.avatar, config.world.noise_model) == ("mesh", "fitted")
+    config = greeter_config("--scenario", path, "--avatar", "capsule")
+    assert (config.world.avatar, config.world.noise_model) == ("capsule", "fitted")
+    config = greeter_config("--avatar", "mesh", "--noise-model", "fitted")
+    assert (config.world.avatar, config.world.noise_model) == ("mesh", "fitted")
+    assert greeter_config().world == WorldConfig()
+    with pytest.raises(ScenarioError, match="world.avatar"):
+        load_scenario(write(tmp_path, '[world]\navatar = "robot"\n'))
+
+
 def test_every_full_world_fault_takes_the_parameters_its_injector_reads():
     from scenarios.faults.plan import draw_plan
 
