@@ -396,12 +396,14 @@ def compare(pixels: dict, fitted: dict) -> dict:
 
 
 def _plots(folder: Path, pixels: dict, fitted: dict, cmp: dict) -> list[str]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from sg.recognition.plots import new_figure, save_png
+
+    def panels():
+        fig = new_figure(16, 3.6, dpi=90)
+        return fig, fig.subplots(1, 4)
 
     names = []
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    fig, axes = panels()
     for ax, part in zip(axes, FIT_PARTS):
         a, _ = part_errors(pixels, part)
         b, _ = part_errors(fitted, part)
@@ -413,12 +415,9 @@ def _plots(folder: Path, pixels: dict, fitted: dict, cmp: dict) -> list[str]:
         ax.set_title(f"{part}: KS {cmp['ks'][part]}")
         ax.set_xlabel("2-D error, px")
     axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(folder / "error_histograms.png", dpi=90)
-    names.append("error_histograms.png")
-    plt.close(fig)
+    names.append(save_png(fig, folder / "error_histograms.png").name)
 
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    fig, axes = panels()
     for ax, part in zip(axes, FIT_PARTS):
         for src, pairs in (("pixels", pixels), ("fitted", fitted)):
             mags, confs = [], []
@@ -440,12 +439,9 @@ def _plots(folder: Path, pixels: dict, fitted: dict, cmp: dict) -> list[str]:
         ax.set_title(part), ax.set_xlabel("confidence (bin mean)")
     axes[0].set_ylabel("fraction with error <= 5 px")
     axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(folder / "confidence_reliability.png", dpi=90)
-    names.append("confidence_reliability.png")
-    plt.close(fig)
+    names.append(save_png(fig, folder / "confidence_reliability.png").name)
 
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    fig, axes = panels()
     det = cmp["detection_by_distance"]
     mids = 0.5 * (np.array(DIST_BINS[:-1]) + np.array(DIST_BINS[1:]))
     for ax, part in zip(axes, FIT_PARTS):
@@ -455,10 +451,7 @@ def _plots(folder: Path, pixels: dict, fitted: dict, cmp: dict) -> list[str]:
         ax.set_ylim(0, 1.05), ax.set_title(part), ax.set_xlabel("distance, m")
     axes[0].set_ylabel("fraction of frames found")
     axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(folder / "detection_vs_distance.png", dpi=90)
-    names.append("detection_vs_distance.png")
-    plt.close(fig)
+    names.append(save_png(fig, folder / "detection_vs_distance.png").name)
     return names
 
 

@@ -14,6 +14,19 @@ The formats and the TOML schema: docs/importing.md.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 
 class MotionImportError(ValueError):
     """An input motion file cannot be converted; the message names the file and the field or line."""
+
+
+def read_input(path: str | os.PathLike, what: str = "file", errors: str = "strict") -> str:
+    """The UTF-8 text of an input file, or a MotionImportError naming it (missing or unreadable)."""
+    try:
+        return Path(path).read_text(encoding="utf-8", errors=errors)
+    except FileNotFoundError:
+        raise MotionImportError(f"{path}: no such {what}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MotionImportError(f"{path}: cannot read ({exc})") from None

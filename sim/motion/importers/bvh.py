@@ -14,13 +14,12 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sg.core import skeleton as sk
-from sim.motion.importers import MotionImportError
+from sim.motion.importers import MotionImportError, read_input
 from sim.motion.importers.frame import (MIRROR_X, SMOOTHER_PARAMS, UNIT_SCALES, UP_ROTATIONS, guess_units, guess_up,
                                         resample, smooth, to_participant_frame)
 from sim.motion.importers.rigs import RigMap, ResolvedRig, detect_rig, load_rig, resolve
@@ -170,10 +169,7 @@ def _end_name(parent: str, joints: list[BvhJoint]) -> str:
 def parse_bvh(path: str | os.PathLike) -> BvhClip:
     """Read a BVH file; raise MotionImportError naming the file and line of anything malformed."""
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise MotionImportError(f"{source}: cannot read ({exc.strerror or exc})") from None
+    text = read_input(path, errors="replace")
     tokens = _Tokens(text, source)
     tok, line = tokens.next("HIERARCHY")
     if tok != "HIERARCHY":

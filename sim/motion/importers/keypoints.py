@@ -36,12 +36,11 @@ from __future__ import annotations
 import json
 import math
 import os
-from pathlib import Path
 
 import numpy as np
 
 from sg.core import skeleton as sk
-from sim.motion.importers import MotionImportError
+from sim.motion.importers import MotionImportError, read_input
 from sim.motion.importers.frame import (MIRROR_X, SMOOTHER_PARAMS, UNIT_SCALES, UP_ROTATIONS, left_vector, resample,
                                         smooth, to_participant_frame)
 from sim.motion.importers.templates import (FACE_TEMPLATE, FOOT_TEMPLATE, HAND_TEMPLATE, HEAD_PIVOT_FRACTION, body_axes,
@@ -65,12 +64,9 @@ def _fail(source: str, fieldname: str, message: str) -> MotionImportError:
 
 def _read_json(path: str | os.PathLike) -> dict:
     source = str(path)
+    text = read_input(path)
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MotionImportError(f"{source}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MotionImportError(f"{source}: cannot read ({exc})") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MotionImportError(f"{source}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
     if not isinstance(data, dict):

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sg.core import skeleton as sk
-from sim.motion.importers import MotionImportError
+from sim.motion.importers import MotionImportError, read_input
 
 RIGS_DIR = Path(__file__).with_name("rigs")
 # Keypoints every joint map must give: the limbs the avatar and the recognizer stand on.
@@ -87,12 +87,9 @@ def keypoint_index(key: str) -> int | None:
 def load_rig(path: str | os.PathLike) -> RigMap:
     """Read a joint-map TOML file; raise MotionImportError naming the file and field."""
     source = str(path)
+    text = read_input(path, "joint-map file")
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MotionImportError(f"{source}: no such joint-map file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MotionImportError(f"{source}: cannot read ({exc})") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MotionImportError(f"{source}: not valid TOML ({exc})") from None
     name = data.get("name", Path(path).stem)
