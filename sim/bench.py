@@ -102,8 +102,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.frames < 1 or min(args.people) < 1:
         p.error("--frames and --people must be >= 1")
-    if sensing_unavailable(args.sensing):
-        p.error(f"--{sensing_unavailable(args.sensing)}")
+    reason = sensing_unavailable(args.sensing)
+    if reason:
+        p.error(f"--{reason}")
     config = WorldConfig(variant=args.variant, width=args.width, height=args.height, sensing=args.sensing,
                          depth=args.depth, robot_dynamics=not args.no_physics, max_people=max(args.people),
                          avatar=args.avatar)

@@ -395,8 +395,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.takes < 1:
         p.error("--takes must be >= 1")
-    if sensing_unavailable(args.sensing):
-        p.error(f"--{sensing_unavailable(args.sensing)}")
+    reason = sensing_unavailable(args.sensing)
+    if reason:
+        p.error(f"--{reason}")
     if args.idle_per_take < 0:
         p.error("--idle-per-take must be >= 0")
     if args.workers < 0:
