@@ -14,9 +14,12 @@
    (at ``--reviewer-accuracy``).
 4. Adaptation: ``sg.adaptation.adapt`` expands 7 -> 10, fine-tunes on a class-balanced rehearsal memory of
    the original lab windows (``--rehearsal-clips`` per class) plus the verified pseudo-labelled
-   windows, and gates the candidate on held-out clips of both.
-5. Test: base and fine-tuned model on the held-out 10-class test set (other takes of the adapt
-   pool), clip by clip, printed in the layout of Table 4 beside the paper's numbers.
+   windows, and gates the candidate on held-out clips of both: original classes on the lab subjects
+   the base model never trained on (its ``val_subjects``), new classes on held-out pseudo-labelled clips.
+5. Test: base and fine-tuned model on the held-out 10-class test set, clip by clip, printed in the
+   layout of Table 4 beside the paper's numbers: by default five people of the heldout pool who
+   never deployed (the paper's "five subjects not used for pseudo-label fine-tuning");
+   ``--test-participants 0`` tests on later takes of the deployed people instead.
 
 Everything lands in one run folder ``<out>/adaptation-<UTC time>/``: the deployment trials and
 segment store, the ground truth, the pseudo-labelled and test window sets, the adapted
@@ -57,6 +60,7 @@ from sg.recognition.checkpoint import load_model
 from sg.recognition.train import FINAL_NAME, TrainConfigError, select_classes
 from sg.recognition.windows import WindowDataset, WindowDatasetError
 from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sim.motion.participants import POOL_SIZES
 from sim.sensors import SENSING_MODES
 
 # Paper Table 4 (real robot, 5 held-out subjects) and §4.3 counts: reference only, never copied into a result.
@@ -76,7 +80,7 @@ class AdaptationProtocolConfig:
     participants: int = 5
     deploy_takes: int = 6
     test_takes: int = 2
-    test_participants: int = 0   # > 0: the last K participants are test-only (the paper's disjoint test subjects)
+    test_participants: int = 5   # > 0: test on K people of the heldout pool, who never deploy (the paper's 5); 0: later takes
     sensing: str = "rendered"
     seed: int = 0
     workers: int = 1
@@ -107,8 +111,9 @@ class AdaptationProtocolConfig:
         if self.sustain_s < 0 or (self.rehearsal_clips is not None and self.rehearsal_clips < 1):
             raise ProtocolError(f"--sustain-s must be >= 0 and --rehearsal-clips >= 1, got {self.sustain_s}, "
                                 f"{self.rehearsal_clips}")
-        if not 0 <= self.test_participants < self.participants:
-            raise ProtocolError(f"--test-participants must be in [0, --participants), got {self.test_participants}")
+        if not 0 <= self.test_participants <= POOL_SIZES["heldout"]:
+            raise ProtocolError(f"--test-participants must be in [0, {POOL_SIZES['heldout']}] (the heldout pool), "
+                                f"got {self.test_participants}")
         if not Path(self.rehearsal).is_file():
             raise ProtocolError(f"--rehearsal {self.rehearsal}: file not found (build the lab pool's windows with "
                                 "python -m sim.dataset --pool lab --out data/lab.npz)")
@@ -197,7 +202,7 @@ class Session:
 def plan_sessions(config: "AdaptationProtocolConfig") -> list[Session]:
     """participants x deploy takes sessions; gesture order, distance and sustains drawn from each session's seed."""
     out = []
-    for p in range(config.participants - config.test_participants):
+    for p in range(config.participants):
         for take in range(config.deploy_takes):
             i = len(out)
             seed = trial_seed(config.seed, i)
@@ -302,21 +307,21 @@ def ground_truth_of(config: "AdaptationProtocolConfig", sessions: Sequence[Sessi
 
 
 def build_test_set(config: AdaptationProtocolConfig, progress: bool = True) -> WindowDataset:
-    """Held-out 10-class windows of the adapt pool: takes after the deployment takes, or test-only participants."""
+    """Held-out 10-class windows: people of the heldout pool who never deployed, or later takes of the deployed."""
     from sim.dataset import IDLE_CLIP_SUFFIX, DatasetConfig, build, make_tasks
 
     if config.test_participants:
-        first = config.participants - config.test_participants
-        tasks = [t for t in make_tasks("adapt", ALL_CLASSES, config.test_takes, config.seed + 1, config.participants)
-                 if t.participant >= first]
-        role = f"participants {first}..{config.participants - 1} of the adapt pool, never deployed"
+        pool = "heldout"
+        tasks = make_tasks(pool, ALL_CLASSES, config.test_takes, config.seed + 1, config.test_participants)
+        role = f"{config.test_participants} people of the heldout pool, who never deployed"
     else:
-        tasks = make_tasks("adapt", ALL_CLASSES, config.deploy_takes + config.test_takes, config.seed + 1,
+        pool = "adapt"
+        tasks = make_tasks(pool, ALL_CLASSES, config.deploy_takes + config.test_takes, config.seed + 1,
                            config.participants)
         tasks = [t for t in tasks if t.take >= config.deploy_takes]
         role = f"takes {config.deploy_takes}.. of the deployed participants"
     data = build(tasks, ALL_CLASSES, DatasetConfig(sensing=config.sensing), workers=config.workers, progress=progress,
-                 meta={"pool": "adapt", "role": "P4 held-out test: " + role})
+                 meta={"pool": pool, "role": "P4 held-out test: " + role})
     # A test clip is one gesture performance: the idle lead-in and tail of a gesture take are not part of it.
     return data.subset(np.array([not str(c).endswith(IDLE_CLIP_SUFFIX) for c in data.clip]))
 
@@ -471,6 +476,8 @@ def run(config: AdaptationProtocolConfig, progress: bool = True, resume: str | o
         result = adapt(config.base, rehearsal, pseudo, folder / "adapted.safetensors", config=adapt_cfg,
                        command=command, progress=progress)
         gate_info, gate_table, checkpoint = result.gate.to_dict(), format_gate(result.gate), result.checkpoint
+        gate_info["validation"] = result.validation_rule
+        gate_table += f"\n\nValidation clips: {result.validation_rule}."
     except AdaptationError as e:  # e.g. no verified clip of a new class: nothing to fine-tune on
         gate_info, gate_table, checkpoint = {"passed": False, "ran": False, "reasons": [str(e)]}, f"not run: {e}", None
     t_adapt = time.perf_counter() - t0
@@ -551,9 +558,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sustain-s", type=float, default=1.5,
                    help="deployment gestures are kept up U(0, this) s longer than lab takes: the robot does not react")
     p.add_argument("--test-takes", type=int, default=2, help="held-out test takes per participant and gesture")
-    p.add_argument("--test-participants", type=int, default=0,
-                   help="0: test on later takes of the deployed participants (docs/protocols.md, P4); K > 0: keep the last K "
-                        "participants out of deployment and test on them (the paper's disjoint test subjects)")
+    p.add_argument("--test-participants", type=int, default=AdaptationProtocolConfig.test_participants,
+                   help="K > 0: test on K people of the heldout pool, who never deploy (the paper: five subjects not used "
+                        "for pseudo-label fine-tuning; docs/protocols.md, P4); 0: test on later takes of the deployed "
+                        "participants")
     p.add_argument("--sensing", choices=SENSING_MODES, default="rendered",
                    help="keypoints from the rendered head camera, or exact projected keypoints")
     p.add_argument("--seed", type=int, default=0, help="seed of placements, noise, labelling errors and review")

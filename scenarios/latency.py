@@ -8,8 +8,10 @@ tracking, pose, skeleton construction + gesture model (the stack's timings), con
 loop's robot observe + policy + robot tick). The policy's commands are decided (and timed) but
 dropped, so the robot holds its position and every participant stays in view.
 
-The recognizer classifies every ``stride`` (8) frames; its per-frame median is therefore the
-cost of a frame without classification, and the table adds a row over classification frames.
+The recognizer classifies each person every ``stride`` (8) frames, people at staggered phases
+(``sg.perception.track_windows``); its per-frame median is therefore the cost of a frame without
+classification, and the table adds rows over classification frames: the model's cost and how many
+windows each such frame classified.
 """
 
 from __future__ import annotations
@@ -120,7 +122,7 @@ def measure(closed: ClosedLoop, n_people: int, frames: int, warmup: int, seed: i
         for m in ("detection", "tracking", "pose", "recognition"):
             rows[m].append(float(output.timings.get(m, np.nan)))
         rows["controller"].append(step.controller_s)
-        rows["classified"].append(float(len(output.predictions) > 0))
+        rows["classified"].append(float(len(output.predictions)))   # windows classified this frame
         rows["tracks"].append(float(len(output.tracks)))
     out = {k: np.asarray(v) for k, v in rows.items()}
     out["total_no_render"] = sum(out[m] for m in MODULES if m != "render")
@@ -137,7 +139,9 @@ def summarize_latency(times: dict[str, np.ndarray]) -> dict:
     s = {m: {"median_ms": _ms(times[m], 50), "p95_ms": _ms(times[m], 95)} for m in (*MODULES, "total_no_render", "total")}
     cls = times["classified"] > 0
     s["recognition_classifying"] = {"median_ms": _ms(times["recognition"][cls], 50),
-                                    "p95_ms": _ms(times["recognition"][cls], 95), "frames": int(cls.sum())}
+                                    "p95_ms": _ms(times["recognition"][cls], 95), "frames": int(cls.sum()),
+                                    "mean_windows": float(times["classified"][cls].mean()) if cls.any() else 0.0,
+                                    "max_windows": int(times["classified"].max()) if cls.any() else 0}
     s["frames"] = int(times["render"].size)
     s["mean_tracks"] = float(times["tracks"].mean()) if times["tracks"].size else 0.0
     return s
@@ -153,6 +157,9 @@ def format_table3(results: dict[int, dict], machine: str) -> str:
         paper = PAPER_TABLE3_MS[m]
         rows.append([MODULE_TITLES[m]] + [fmt(results[n][m]) for n in counts] + ["--" if paper is None else f"{paper:.0f} ms"])
     rows.append(["  model, classification frames only"] + [fmt(results[n]["recognition_classifying"]) for n in counts] + ["11 ms"])
+    rows.append(["  windows per such frame: mean / max"]
+                + [f"{results[n]['recognition_classifying']['mean_windows']:.2f} / {results[n]['recognition_classifying']['max_windows']}"
+                   for n in counts] + ["--"])
     rows.append(["Total without render"] + [fmt(results[n]["total_no_render"]) for n in counts]
                 + [" / ".join(f"{PAPER_TOTAL_MS[n]:.0f} ms ({n}p)" for n in counts if n in PAPER_TOTAL_MS) or "--"])
     rows.append(["Total with render"] + [fmt(results[n]["total"]) for n in counts] + ["--"])
@@ -206,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                f"recognizer backend {recognizer.backend}, MuJoCo EGL")
     results: dict[int, dict] = {}
     all_times: dict[int, dict[str, np.ndarray]] = {}
-    per_frame: list[str] = ["people,frame," + ",".join(MODULES) + ",classified,tracks"]
+    per_frame: list[str] = ["people,frame," + ",".join(MODULES) + ",windows_classified,tracks"]
     try:
         for n in tqdm(args.people, desc="latency", unit="scene", disable=args.no_progress):
             times = measure(loop, n, args.frames, args.warmup, args.seed)

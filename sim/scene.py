@@ -93,7 +93,10 @@ def build_scene(variant: str, n_avatars: int, props: tuple[PropSpec, ...] = (), 
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor"
     mat.texrepeat = [8, 8]
     wb = spec.worldbody
-    wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[30, 30, 0.1], material="floor",
+    # A plane's third size is its rendering grid spacing: at 0.1 m the 60 m floor is 360,000 quads, which cost
+    # llvmpipe 6 ms of a 16 ms head-camera frame and 2 ms of the segmentation pass; at 0.5 m the image
+    # differs by 0.2 grey levels on average (the spot lights' per-vertex shading).
+    wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[30, 30, 0.5], material="floor",
                 contype=1, conaffinity=1, group=PROP_GROUP)
     if variant == "indoor":
         for name, pos, size in (("wall_back", [7.0, 0, 1.5], [0.05, 7, 1.5]), ("wall_left", [1.5, 5.0, 1.5], [6, 0.05, 1.5]),

@@ -204,8 +204,8 @@ def _check(flag: str, option: Option) -> str | None:
         if set(option.metavar.strip("{}").split(",")) != {"torch", "onnx", "auto"} or option.default != "torch":
             return "needs choices torch, onnx, auto and default torch"
     elif flag == "--pool":
-        if not set(option.metavar.strip("{}").split(",")) <= {"lab", "adapt", "live"}:
-            return "needs choices among lab, adapt, live"
+        if not set(option.metavar.strip("{}").split(",")) <= {"lab", "adapt", "live", "heldout"}:
+            return "needs choices among lab, adapt, live, heldout"
     elif flag == "--quiet":
         if "--no-progress" not in option.flags:
             return "--quiet is only an alias of --no-progress"

@@ -261,6 +261,7 @@ class AdaptResult:
     train_windows: int
     pseudo_windows: int
     validation_windows: int
+    validation_rule: str = ""        # where the gate's validation clips came from
 
 
 def split_by_clip(data: WindowDataset, fraction: float, seed: int) -> tuple[WindowDataset, WindowDataset]:
@@ -277,6 +278,27 @@ def split_by_clip(data: WindowDataset, fraction: float, seed: int) -> tuple[Wind
         held.update(rng.permutation(clips)[:n].tolist())
     mask = np.isin(data.clip, sorted(held))
     return data.subset(~mask), data.subset(mask)
+
+
+def hold_out_unseen_subjects(rehearsal: WindowDataset, base_meta: dict, fraction: float, seed: int
+                             ) -> tuple[WindowDataset, WindowDataset, str]:
+    """(rehearsal, original-class validation, the rule used): the base model's validation subjects when it names some.
+
+    A validation clip of a subject the base model trained on scores about 100% for the base, so any
+    candidate looks like forgetting; clips of its held-out subjects (checkpoint field ``val_subjects``)
+    measure the original classes as deployment meets them. Without such subjects in ``rehearsal``,
+    ``fraction`` of each class's clips are held out instead.
+    """
+    unseen = sorted(set(base_meta.get("val_subjects") or ()) & set(rehearsal.subject.tolist()))
+    if unseen:
+        mask = np.isin(rehearsal.subject, unseen)
+        if mask.all():
+            raise AdaptationError(f"rehearsal: every window belongs to the base model's validation subjects {unseen}; "
+                                  "nothing is left to rehearse on")
+        return (rehearsal.subset(~mask), rehearsal.subset(mask),
+                f"original classes: subjects {', '.join(unseen)}, which the base model never trained on")
+    train, held = split_by_clip(rehearsal, fraction, seed)
+    return train, held, f"original classes: {fraction:.0%} of the rehearsal clips (the base names no unseen subject)"
 
 
 def rehearsal_memory(data: WindowDataset, clips_per_class: int, seed: int) -> WindowDataset:
@@ -336,11 +358,13 @@ def adapt(
         raise AdaptationError(f"pseudo: field label holds no window of the added classes {added}; "
                               "there is nothing to learn them from (mine and verify more deployment clips)")
     if validation is None:
-        rehearsal, val_old = split_by_clip(rehearsal, val_fraction, config.seed)
+        rehearsal, val_old, validation_rule = hold_out_unseen_subjects(rehearsal, base_meta, val_fraction, config.seed)
         pseudo, val_new = split_by_clip(pseudo, val_fraction, config.seed + 1)
         validation = WindowDataset.concat([val_old, val_new])
+        validation_rule += f"; new classes: {val_fraction:.0%} of the pseudo-labelled clips"
     else:
         validation = remap_labels(validation, vocab, "validation")
+        validation_rule = "given (--validation)"
     if config.rehearsal_clips_per_class is not None:  # drawn after the gate's hold-out, which stays whole
         rehearsal = rehearsal_memory(rehearsal, config.rehearsal_clips_per_class, config.seed)
     train_set = WindowDataset.concat([rehearsal, pseudo])
@@ -368,13 +392,14 @@ def adapt(
                 "rehearsal_sha256": rehearsal.sha256(), "rehearsal_windows": len(rehearsal),
                 "pseudo_sha256": pseudo.sha256(), "pseudo_windows": len(pseudo),
                 "validation_sha256": validation.sha256(), "validation_windows": len(validation),
+                "validation_rule": validation_rule,
                 "command": command,
                 "base_command": base_meta.get("command", ""),
             },
         )
         save_checkpoint(out, candidate, meta)
         written = Path(out)
-    return AdaptResult(result, written, vocab, len(train_set), len(pseudo), len(validation))
+    return AdaptResult(result, written, vocab, len(train_set), len(pseudo), len(validation), validation_rule)
 
 
 def format_gate(result: GateResult) -> str:

@@ -1,9 +1,16 @@
 """Per-track sliding windows: the last T frames of keypoints and face, classified every `stride` frames.
 
-All tracks share one clock of frame ticks, so every track that is due is classified on the same
-frame, in one batched recognizer call. A frame period with no pose for a live track (a missed
-detection, a dropped camera frame) enters the window as the last pose with confidence 0: the
-recognizer's confidence channel then says "not observed" instead of time silently compressing.
+All tracks share one clock of frame ticks. Each track is classified every ``stride`` ticks at a phase
+of its own (``schedule="staggered"``, the default): a new track takes the phase farthest from those
+of the tracks already held, so up to ``stride`` people cost one window's forward pass per frame
+instead of all of them on one frame (on a CPU the model's cost grows with the batch: three windows
+cost 2.4x one). ``schedule="aligned"`` classifies every track on the same frames, for accelerators on
+which a batch costs what one window does. Either way, the windows due on a frame go to the recognizer
+in one batched call, and each person is classified every ``stride`` frames.
+
+A frame period with no pose for a live track (a missed detection, a dropped camera frame) enters
+the window as the last pose with confidence 0: the recognizer's confidence channel then says "not
+observed" instead of time silently compressing.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ class WindowConfig:
     layout: BodyHandLayout = field(default=HRI_LAYOUT)
     max_gap_s: float = 1.0            # a track unseen this long loses its buffer (its next window starts afresh)
     min_window_confidence: float = 0.05  # windows whose mean keypoint confidence is below this are not classified
+    schedule: str = "staggered"       # "staggered": each track at its own phase; "aligned": all on the same frames
 
     def __post_init__(self) -> None:
         if self.window < 1 or self.stride < 1:
@@ -39,6 +47,11 @@ class WindowConfig:
             raise ValueError(f"WindowConfig.max_gap_s: expected >= 0, got {self.max_gap_s}")
         if not 0.0 <= self.min_window_confidence <= 1.0:
             raise ValueError(f"WindowConfig.min_window_confidence: expected [0, 1], got {self.min_window_confidence}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"WindowConfig.schedule: expected one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
+
+
+SCHEDULES = ("staggered", "aligned")
 
 
 @dataclass
@@ -47,6 +60,7 @@ class _Buffer:
     hands: deque
     face: deque
     last_seen: float
+    phase: int = 0      # ticks by which this track's classifications lead the shared stride boundaries
 
 
 class TrackWindows:
@@ -100,9 +114,9 @@ class TrackWindows:
                 self._fill(buf, periods)
 
         prev_tick = self._tick - periods
-        if self._tick // cfg.stride == prev_tick // cfg.stride:
-            return []
-        return [w for tid in sorted(set(seen)) if (w := self._window(tid, float(t), image_size)) is not None]
+        due = [tid for tid in sorted(set(seen))
+               if (self._tick + (p := self._buffers[tid].phase)) // cfg.stride != (prev_tick + p) // cfg.stride]
+        return [w for tid in due if (w := self._window(tid, float(t), image_size)) is not None]
 
     def forget(self, track_id: int) -> None:
         """Drop one track's buffer."""
@@ -127,7 +141,8 @@ class TrackWindows:
         buf = self._buffers.get(track_id)
         if buf is None or t - buf.last_seen > self.config.max_gap_s:
             n = self.config.window
-            buf = _Buffer(deque(maxlen=n), deque(maxlen=n), deque(maxlen=n), t)
+            self._buffers.pop(track_id, None)
+            buf = _Buffer(deque(maxlen=n), deque(maxlen=n), deque(maxlen=n), t, self._free_phase())
             self._buffers[track_id] = buf
         else:
             self._fill(buf, periods - 1)
@@ -135,6 +150,18 @@ class TrackWindows:
         buf.hands.append(hands)
         buf.face.append(face)
         buf.last_seen = t
+
+    def _free_phase(self) -> int:
+        """The phase farthest (circularly) from every held track's; the smallest such; 0 when aligned or alone."""
+        stride = self.config.stride
+        taken = [b.phase for b in self._buffers.values()]
+        if self.config.schedule == "aligned" or not taken:
+            return 0
+
+        def gap(p: int) -> int:
+            return min(min((p - q) % stride, (q - p) % stride) for q in taken)
+
+        return max(range(stride), key=lambda p: (gap(p), -p))
 
     def _fill(self, buf: _Buffer, periods: int) -> None:
         """Append ``periods`` unobserved frames: the last coordinates with confidence 0."""

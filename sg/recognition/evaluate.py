@@ -34,7 +34,7 @@ import torch
 from sg.core.cli import NameList, make_parser
 from sg.recognition.checkpoint import CheckpointError, load_model, temperature_of
 from sg.recognition.features import FeatureConfig, as_tensor, derive_channels, normalize
-from sg.recognition.losses import TRAINING_MODES
+from sg.recognition.losses import TRAINING_MODES, LossConfig
 from sg.recognition.model import DualStreamGCN, ModelConfig
 from sg.recognition.occlusion import OcclusionConfig, corrupt
 from sg.recognition.windows import WindowDataset, WindowDatasetError
@@ -271,6 +271,8 @@ def _write(path: Path, text: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``python -m sg.recognition.evaluate`` argument parser."""
+    from sg.recognition.train import TrainConfig
+
     p = make_parser("python -m sg.recognition.evaluate", "Evaluate recognition and occlusion robustness (P1, paper Tables 1 and 6; "
                                             "docs/protocols.md).")
     p.add_argument("--data", required=True, default=argparse.SUPPRESS,
@@ -290,6 +292,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=80, help="LOSO training epochs per fold")
     p.add_argument("--batch-size", type=int, default=64, help="LOSO batch size")
     p.add_argument("--lr", type=float, default=0.05, help="LOSO peak learning rate")
+    p.add_argument("--warmup-epochs", type=int, default=TrainConfig().warmup_epochs, help="LOSO linear lr warm-up")
+    p.add_argument("--cons-warmup-epochs", type=int, default=LossConfig().cons_warmup_epochs,
+                   help="LOSO occlusion_consistency: epochs over which the consistency weight ramps to full")
+    p.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
+                   help="LOSO training: auto: bf16 autocast when the CPU has AMX/AVX512-BF16, else fp32")
     p.add_argument("--train-seed", type=int, default=42, help="LOSO training seed")
     p.add_argument("--realizations", type=int, default=3, help="independent realizations per occlusion")
     p.add_argument("--seed", type=int, default=0, help="seed of the occlusion realizations")
@@ -367,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --modes {bad} unknown; choose from {list(TRAINING_MODES)}", file=sys.stderr)
             return 2
         config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.train_seed,
+                             warmup_epochs=args.warmup_epochs, precision=args.precision,
+                             loss=LossConfig(cons_warmup_epochs=args.cons_warmup_epochs),
                              classes=_parse_classes(",".join(args.classes), data),
                              model=ModelConfig.paper() if args.config == "paper" else ModelConfig.small())
         subjects = [s.strip() for s in args.subjects.split(",") if s.strip()] or None

@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     build = sub.add_parser("build", help="write the recordings of a participant pool", formatter_class=defaults)
     build.add_argument("--pool", choices=pools, required=True, default=argparse.SUPPRESS,
-                       help="participant pool (docs/protocols.md): lab, adapt or live")
+                       help="participant pool (docs/protocols.md)")
     build.add_argument("--out", required=True, default=argparse.SUPPRESS,
                        help="output folder; files go to OUT/<participant>/<gesture>_t<take>.npz")
     build.add_argument("--takes", type=_positive_int, default=5, help="takes per participant and gesture")

@@ -1,8 +1,9 @@
 """Participants: anthropometry, handedness, tempo, posture habits, gesture style, clothing colours.
 
 A participant is drawn entirely from its own seed (``Participant.sample``), so the same seed
-always gives the same person. The three pools of docs/protocols.md (lab 10, adapt 5, live 5) use
-disjoint seed ranges, so no two participants of different pools share a seed or any draw.
+always gives the same person. The pools of docs/protocols.md (lab 10, adapt 5, live 5, and heldout 5:
+P4's test subjects, who never deploy) use disjoint seed ranges, so no two participants of different
+pools share a seed or any draw.
 """
 
 from __future__ import annotations
@@ -13,11 +14,11 @@ import numpy as np
 
 from sim.motion.human import Body
 
-POOL_SIZES = {"lab": 10, "adapt": 5, "live": 5}
-_POOL_SEED_BASE = {"lab": 100_000, "adapt": 200_000, "live": 300_000}
+POOL_SIZES = {"lab": 10, "adapt": 5, "live": 5, "heldout": 5}
+_POOL_SEED_BASE = {"lab": 100_000, "adapt": 200_000, "live": 300_000, "heldout": 400_000}
 _POOL_CAPACITY = 100_000
 # Each pool includes left-handed people (about 10-20% of adults): these pool positions are.
-_LEFT_HANDED = {"lab": (3, 8), "adapt": (2,), "live": (4,)}
+_LEFT_HANDED = {"lab": (3, 8), "adapt": (2,), "live": (4,), "heldout": (1,)}
 
 _SKIN = np.array([
     [0.96, 0.80, 0.69], [0.92, 0.73, 0.60], [0.85, 0.65, 0.52], [0.76, 0.57, 0.44],
@@ -149,7 +150,7 @@ def _hsv_to_rgb(h: float, s: float, v: float) -> tuple[float, float, float]:
 
 
 def make_pool(name: str, n: int | None = None) -> list[Participant]:
-    """The participants of pool ``name`` ("lab" | "adapt" | "live"); ``n`` overrides the pool size."""
+    """The participants of pool ``name`` ("lab" | "adapt" | "live" | "heldout"); ``n`` overrides the pool size."""
     if name not in POOL_SIZES:
         raise ValueError(f"unknown participant pool {name!r}; known: {', '.join(POOL_SIZES)}")
     count = POOL_SIZES[name] if n is None else int(n)

@@ -66,15 +66,32 @@ def test_table4_layout_has_ours_and_the_paper_side_by_side():
     assert PAPER_TABLE4["macro_f1"] == (56.7, 88.5)
 
 
-def test_test_participants_are_never_deployed(tmp_path):
+def test_test_people_come_from_their_own_pool_and_never_deploy(tmp_path, monkeypatch):
+    import sim.dataset
+    from scenarios.adaptation import build_test_set
     from scenarios.trial import ProtocolError
 
     (tmp_path / "r.npz").write_bytes(b"")
-    cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=5, deploy_takes=1,
-                                   test_participants=2)
-    assert sorted({s.participant for s in plan_sessions(cfg)}) == [0, 1, 2]
+    cfg = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=5, deploy_takes=1)
+    assert cfg.test_participants == 5   # the paper's five subjects not used for fine-tuning
+    assert sorted({s.participant for s in plan_sessions(cfg)}) == [0, 1, 2, 3, 4]   # every adapt person deploys
+    seen = {}
+
+    def fake_build(tasks, classes, dataset_config, **kw):
+        seen.update(tasks=tasks, meta=kw["meta"])
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(sim.dataset, "build", fake_build)
+    with pytest.raises(RuntimeError, match="stop here"):
+        build_test_set(cfg, progress=False)
+    assert {t.pool for t in seen["tasks"]} == {"heldout"} and {t.participant for t in seen["tasks"]} == set(range(5))
+    assert seen["meta"]["pool"] == "heldout" and "never deployed" in seen["meta"]["role"]
+    later = AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), deploy_takes=2, test_participants=0)
+    with pytest.raises(RuntimeError, match="stop here"):
+        build_test_set(later, progress=False)
+    assert {t.pool for t in seen["tasks"]} == {"adapt"} and {t.take for t in seen["tasks"]} == {2, 3}
     with pytest.raises(ProtocolError, match="test-participants"):
-        AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), participants=2, test_participants=2)
+        AdaptationProtocolConfig(base="b", rehearsal=str(tmp_path / "r.npz"), test_participants=6)
 
 
 def test_table4_says_when_fine_tuning_did_not_run():
@@ -129,8 +146,9 @@ def test_protocol_runs_end_to_end_and_resumes_without_redoing_finished_work(tmp_
                       DatasetConfig(sensing="ground-truth"), workers=1, progress=False)
     rehearsal.save(tmp_path / "lab.npz")
     cfg = AdaptationProtocolConfig(base="assets/models/base7.safetensors", rehearsal=str(tmp_path / "lab.npz"),
-                                   participants=1, deploy_takes=1, test_takes=1, sensing="ground-truth", epochs=1,
-                                   freeze_epochs=1, rehearsal_clips=2, out=str(tmp_path / "runs"))
+                                   participants=1, deploy_takes=1, test_takes=1, test_participants=1,
+                                   sensing="ground-truth", epochs=1, freeze_epochs=1, rehearsal_clips=2,
+                                   out=str(tmp_path / "runs"))
     folder, first = protocol.run(cfg, progress=False)
     c = first["counts"]
     assert c["sessions"] == 1 and c["segments"] >= 1 and c["clips_kept"] <= c["clips_proposed"]

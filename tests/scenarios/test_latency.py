@@ -54,5 +54,6 @@ def test_measure_times_every_module_of_the_loop_steps(scripted, monkeypatch):
     assert state.behavior is Behavior.NONE and state.base_xy == (0.0, 0.0)
     summary = summarize_latency(times)
     assert summary["frames"] == 30 and summary["recognition_classifying"]["frames"] >= 2
+    assert summary["recognition_classifying"]["max_windows"] == 1   # one person: one window per classification
     table = format_table3({1: summary}, "test machine")
     assert "Head-camera render" in table and "Total without render" in table

@@ -231,3 +231,19 @@ def test_adapt_refuses_a_rehearsal_set_with_human_labels_of_the_new_classes(tiny
     with pytest.raises(AdaptationError, match="rehearsal: field label holds windows of"):
         adapt(base, leaky, pseudo, root / "leak.safetensors", validation=val, progress=False)
     assert not (root / "leak.safetensors").exists()
+
+
+def test_the_gate_validates_original_classes_on_subjects_the_base_never_trained_on():
+    from sg.adaptation.adapt import hold_out_unseen_subjects
+
+    data = random_windows(60, ORIGINAL_CLASSES, seed=4, per_clip=3)
+    subjects = np.array(["lab01", "lab02", "lab09"])[np.arange(60) // 3 % 3]
+    data = WindowDataset(data.body, data.hands, data.face, data.label, subjects, data.clip, data.classes)
+    train_part, held, rule = hold_out_unseen_subjects(data, {"val_subjects": ["lab09", "lab10"]}, 0.2, seed=0)
+    assert set(held.subject.tolist()) == {"lab09"} and "lab09" not in set(train_part.subject.tolist())
+    assert len(train_part) + len(held) == 60 and "never trained on" in rule
+    # No unseen subject in the rehearsal: a clip hold-out, and the rule says so.
+    train_part, held, rule = hold_out_unseen_subjects(data, {"val_subjects": ["lab10"]}, 0.2, seed=0)
+    assert not set(train_part.clip.tolist()) & set(held.clip.tolist()) and "rehearsal clips" in rule
+    with pytest.raises(AdaptationError, match="nothing is left to rehearse"):
+        hold_out_unseen_subjects(data, {"val_subjects": ["lab01", "lab02", "lab09"]}, 0.2, seed=0)

@@ -11,6 +11,7 @@ from sg.core.types import ALL_CLASSES, Detections, Frame, PersonPose, Prediction
 from sg.perception.camera_model import PinholeCamera
 from sg.perception.stack import FrameError, PerceptionConfig, PerceptionStack, estimate_distance
 from sg.perception.tracking import BotSortTracker
+from sg.perception.track_windows import WindowConfig
 
 W, H = 640, 480
 FPS = 30.0
@@ -97,11 +98,22 @@ def test_one_person_gets_windows_predictions_face_and_target():
     assert len(last.windows) == len(last.predictions) == 1
 
 
-def test_three_people_are_classified_in_one_batched_call():
-    stack, rec = _stack(3)
+def test_three_aligned_people_are_classified_in_one_batched_call():
+    stack, rec = _stack(3, config=PerceptionConfig(windows=WindowConfig(schedule="aligned")))
     for i in range(41):
         stack.step(_frame(i))
     assert rec.calls == [3, 3, 3, 3]  # frames 16, 24, 32, 40
+
+
+def test_three_staggered_people_cost_one_window_per_frame_and_each_is_classified_every_stride():
+    stack, rec = _stack(3)
+    frames_of: dict[int, list[int]] = {}
+    for i in range(60):
+        for pred in stack.step(_frame(i)).predictions:
+            frames_of.setdefault(pred.track_id, []).append(i)
+    assert set(rec.calls) == {1}
+    assert len(frames_of) == 3 and all(set(np.diff(f)) == {8} for f in frames_of.values())
+    assert len({f[0] % 8 for f in frames_of.values()}) == 3   # three different phases
 
 
 def test_the_stack_follows_the_recognizers_window_and_stride():
@@ -187,9 +199,9 @@ def test_the_real_recognizer_plugs_in_unchanged():
     torch.set_num_threads(1)
     recognizer = Recognizer(DualStreamGCN(ModelConfig.small(), len(ALL_CLASSES)), ALL_CLASSES)
     stack = PerceptionStack(ScriptedDetector(_boxes(2)), BotSortTracker(), BoxPose(), recognizer)
-    outs = [stack.step(_frame(i)) for i in range(17)]
-    preds = outs[16].predictions
-    assert len(preds) == 2 and {p.track_id for p in preds} == {t.track_id for t in outs[16].tracks}
+    outs = [stack.step(_frame(i)) for i in range(25)]
+    preds = [p for out in outs for p in out.predictions]
+    assert {p.track_id for p in preds} == {t.track_id for t in outs[-1].tracks} and len(outs[-1].tracks) == 2
     assert all(p.fused.shape == (len(ALL_CLASSES),) and abs(float(p.fused.sum()) - 1) < 1e-4 for p in preds)
     assert all(0.0 <= p.u <= 1.0 for p in preds)
 

@@ -1,4 +1,4 @@
-"""TrackWindows: 16-frame windows every 8 frames, aligned across tracks, gaps marked as unobserved."""
+"""TrackWindows: 16-frame windows every 8 frames, staggered (or aligned) across tracks, gaps marked as unobserved."""
 
 import numpy as np
 import pytest
@@ -42,10 +42,34 @@ def test_the_layout_decides_the_body_joints():
     assert HRI_LAYOUT.body.num_joints == 11
 
 
-def test_tracks_that_appear_at_different_times_are_classified_on_the_same_frames():
-    out = _run(TrackWindows(), 60, lambda i: [0] + ([1] if i >= 5 else []) + ([2] if i >= 11 else []))
-    got = {frame: [w.track_id for w in ws] for frame, ws in out.items()}
+def _three_tracks(config):
+    out = _run(TrackWindows(config), 60, lambda i: [0] + ([1] if i >= 5 else []) + ([2] if i >= 11 else []))
+    return {frame: [w.track_id for w in ws] for frame, ws in out.items()}
+
+
+def test_aligned_tracks_that_appear_at_different_times_are_classified_on_the_same_frames():
+    got = _three_tracks(WindowConfig(schedule="aligned"))
     assert got == {16: [0], 24: [0, 1], 32: [0, 1, 2], 40: [0, 1, 2], 48: [0, 1, 2], 56: [0, 1, 2]}
+
+
+def test_staggered_tracks_take_spread_phases_so_each_frame_classifies_one_window():
+    got = _three_tracks(WindowConfig())
+    # phases 0, 4 and 2 (farthest from those taken); every track still classified every 8 frames
+    assert got == {16: [0], 24: [0], 32: [0], 40: [0], 48: [0], 56: [0],
+                   20: [1], 28: [1], 36: [1], 44: [1], 52: [1],
+                   30: [2], 38: [2], 46: [2], 54: [2]}
+    assert max(len(ids) for ids in got.values()) == 1
+
+
+def test_more_tracks_than_the_stride_share_phases_and_are_classified_together():
+    out = _run(TrackWindows(WindowConfig(stride=2, window=4)), 12, lambda i: [0, 1, 2])
+    got = {frame: [w.track_id for w in ws] for frame, ws in out.items()}
+    assert got == {3: [1], 4: [0, 2], 5: [1], 6: [0, 2], 7: [1], 8: [0, 2], 9: [1], 10: [0, 2], 11: [1]}
+
+
+def test_a_bad_schedule_is_refused_by_name():
+    with pytest.raises(ValueError, match="WindowConfig.schedule"):
+        WindowConfig(schedule="round-robin")
 
 
 def test_missed_frames_enter_as_zero_confidence_copies():

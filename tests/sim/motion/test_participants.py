@@ -17,7 +17,7 @@ def pools() -> dict[str, list[Participant]]:
 
 
 def test_pool_sizes_match_the_protocol(pools):
-    assert {name: len(people) for name, people in pools.items()} == {"lab": 10, "adapt": 5, "live": 5}
+    assert {name: len(people) for name, people in pools.items()} == {"lab": 10, "adapt": 5, "live": 5, "heldout": 5}
     assert len(make_pool("lab", n=3)) == 3
 
 
