@@ -51,6 +51,7 @@ from sg.core.cli import NameList
 from sg.core.skeleton import LAYOUTS, split_wholebody  # noqa: E402
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
 from sg.recognition.windows import WindowDataset, slice_windows  # noqa: E402
+from sim.motion.styles import HELD_OUT, STYLE_MODES  # noqa: E402
 from sim.sensors import SENSING_MODES, sensing_unavailable  # noqa: E402
 
 # The clip id suffix of a gesture take's idle windows (its lead-in, tail and transitions).
@@ -93,6 +94,7 @@ class Task:
     pool: str = "lab"
     path: str = ""          # a recording file instead of a generated performance
     lead_in_s: float = -1.0  # exact idle lead-in of a generated take (< 0: drawn from the seed, see lead_in_of)
+    styles: str = "natural"  # sim.motion.styles.STYLE_MODES: the person's own styles, or the held-out split's
 
 
 LABEL_RULE = ("gesture span = meta['segments'] onset start .. retraction end (a recording without segments: each "
@@ -133,8 +135,9 @@ def _recording(task: Task, cfg: DatasetConfig):
         return load_recording(task.path)
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
-    return perform(make_pool(task.pool)[task.participant], task.gesture, task.take,
-                   lead_in_s=lead_in_of(task, cfg), jitter_lead_in=False)
+    from sim.motion.styles import restyle
+    person = restyle(make_pool(task.pool)[task.participant], task.gesture, task.styles, task.seed)
+    return perform(person, task.gesture, task.take, lead_in_s=lead_in_of(task, cfg), jitter_lead_in=False)
 
 
 def gesture_spans(rec, margin_s: float) -> list[tuple[float, float]]:
@@ -285,7 +288,8 @@ def _run(args: tuple[Task, DatasetConfig]) -> dict:
         raise DatasetBuildError(f"sim.dataset: {where}: {type(e).__name__}: {e}") from e
 
 
-def make_tasks(pool: str, classes: tuple[str, ...], takes: int, seed: int, participants: int | None = None) -> list[Task]:
+def make_tasks(pool: str, classes: tuple[str, ...], takes: int, seed: int, participants: int | None = None,
+               styles: str = "natural") -> list[Task]:
     """One task per (participant, gesture, take) with a per-task seed derived from ``seed``."""
     from sim.motion.participants import make_pool
 
@@ -295,7 +299,7 @@ def make_tasks(pool: str, classes: tuple[str, ...], takes: int, seed: int, parti
         for g, gesture in enumerate(classes):
             for take in range(takes):
                 s = int(np.random.SeedSequence([seed, p, ALL_CLASSES.index(gesture), take]).generate_state(1)[0])
-                tasks.append(Task(p, gesture, take, s, pool))
+                tasks.append(Task(p, gesture, take, s, pool, styles=styles))
     return tasks
 
 
@@ -356,7 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim.dataset", formatter_class=_HelpFormatter,
                                 description=__doc__ + "\nThe sg-windows/1 format: docs/architecture.md; the pools: "
                                             "docs/protocols.md.\n")
-    p.add_argument("--pool", default="lab", choices=("lab", "adapt", "live"), help="participant pool to perform")
+    p.add_argument("--pool", default="lab", choices=("lab", "adapt", "live", "heldout"),
+                   help="participant pool to perform")
     p.add_argument("--out", type=Path, required=True, default=argparse.SUPPRESS,
                    help="output .npz (sg-windows/1), written atomically")
     p.add_argument("--classes", nargs="+", action=NameList, default=["all"], metavar="NAME",
@@ -373,6 +378,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensing", default="rendered", choices=SENSING_MODES,
                    help="rendered: RTMW-like noise and occlusion; ground-truth: exact keypoints, full confidence; "
                         "pixels: MediaPipe Holistic on the rendered RGB (needs the pixels extra)")
+    p.add_argument("--styles", default="natural", choices=STYLE_MODES,
+                   help="natural: each person's own gesture styles; without-held-out: never a style of "
+                        "sim.motion.styles.HELD_OUT (a training set); held-out: every styled gesture in its held-out "
+                        "style (a test set of motion the training set never showed)")
     p.add_argument("--layout", default="hri53", choices=sorted(LAYOUTS), help="skeleton layout of the windows")
     p.add_argument("--idle-per-take", type=int, default=DatasetConfig.idle_per_take,
                    help="windows wholly outside a gesture take's span kept as idle (transitions are always kept)")
@@ -416,8 +425,10 @@ def main(argv: list[str] | None = None) -> None:
         tasks = [Task(-1, "", k, int(np.random.SeedSequence([args.seed, k]).generate_state(1)[0]), path=str(f))
                  for k, f in enumerate(files)]
     else:
-        tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants)
+        tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants, styles=args.styles)
     meta = dict(pool=args.pool, seed=args.seed, takes=args.takes, sensing=args.sensing, command=" ".join(sys.argv))
+    if args.styles != "natural" and args.recordings is None:
+        meta.update(styles=args.styles, held_out_styles=HELD_OUT)
     ds = build(tasks, classes, cfg, workers=args.workers or os.cpu_count() or 1, progress=not args.no_progress,
                meta=meta)
     args.out.parent.mkdir(parents=True, exist_ok=True)

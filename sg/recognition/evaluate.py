@@ -108,11 +108,31 @@ def evaluate_model(model: DualStreamGCN, dataset: WindowDataset, realizations: i
     return {col: _mean_std([c / n for c in counts[col]]) for col in COLUMNS} | {"n": counts["n"]}
 
 
+ACT_THRESHOLD = 0.7   # the controller's behaviour threshold (paper Table 7): a prediction this confident is acted on
+
+
+def per_class_summary(probs: np.ndarray, labels: np.ndarray, classes: Sequence[str],
+                      threshold: float = ACT_THRESHOLD) -> dict:
+    """Per true class: windows, top-1 accuracy, and the share of windows confidently wrong (a wrong class at
+    confidence >= ``threshold``, which the robot would act on); plus the same over all windows."""
+    top, conf = probs.argmax(1), probs.max(1)
+    wrong = (top != labels) & (conf >= threshold)
+
+    def row(mask: np.ndarray) -> dict:
+        n = int(mask.sum())
+        return {"windows": n, "accuracy": float((top[mask] == labels[mask]).mean()) if n else float("nan"),
+                "confident_wrong": float(wrong[mask].mean()) if n else float("nan")}
+
+    return {"threshold": threshold, "all": row(np.ones(len(labels), bool)),
+            "per_class": {c: row(labels == k) for k, c in enumerate(classes) if np.any(labels == k)}}
+
+
 def calibration_summary(model: DualStreamGCN, dataset: WindowDataset, temperature: float = 1.0,
                         features: FeatureConfig = FeatureConfig(), diagram: str | os.PathLike | None = None,
                         title: str = "") -> dict:
     """ECE (15 bins) of the fused head with ``temperature`` and at T = 1, mean confidence, the
-    per-bin table; writes the reliability diagram to ``diagram`` when given."""
+    per-bin table, and the per-class accuracy and confidently-wrong share at that temperature;
+    writes the reliability diagram to ``diagram`` when given."""
     from sg.recognition.calibration import nll, reliability, reliability_diagram, softmax
     from sg.recognition.calibration import dataset_logits
 
@@ -126,7 +146,26 @@ def calibration_summary(model: DualStreamGCN, dataset: WindowDataset, temperatur
             "nll": nll(fused, dataset.label, temperature), "nll_uncalibrated": nll(fused, dataset.label),
             "mean_confidence": float(cal.max(1).mean()) if len(cal) else float("nan"),
             "mean_confidence_uncalibrated": float(raw.max(1).mean()) if len(raw) else float("nan"),
-            "reliability": r_cal.to_dict(), "reliability_uncalibrated": r_raw.to_dict()}
+            "reliability": r_cal.to_dict(), "reliability_uncalibrated": r_raw.to_dict(),
+            "per_class": per_class_summary(cal, dataset.label, dataset.classes)}
+
+
+def per_class_markdown(models: Sequence[dict]) -> str:
+    """One row per class: windows, then accuracy and confidently-wrong share for each model."""
+    classes = list(dict.fromkeys(c for m in models for c in m["calibration"]["per_class"]["per_class"]))
+    head = "| class | windows | " + " | ".join(f"{m['row']}: accuracy | confidently wrong" for m in models) + " |"
+    lines = [head, "|---|---|" + "---|---|" * len(models)]
+    pct = lambda x: "-" if x != x else f"{100 * x:.1f}"  # noqa: E731  (NaN: the class has no window)
+    for c in [*classes, "all"]:
+        rows = [m["calibration"]["per_class"]["all"] if c == "all" else m["calibration"]["per_class"]["per_class"].get(c, {})
+                for m in models]
+        n = next((r["windows"] for r in rows if r), 0)
+        lines.append(f"| {'**all**' if c == 'all' else c} | {n} | "
+                     + " | ".join(f"{pct(r.get('accuracy', float('nan')))} | {pct(r.get('confident_wrong', float('nan')))}"
+                                  for r in rows) + " |")
+    threshold = models[0]["calibration"]["per_class"]["threshold"]
+    return ("Per class (fused head at the checkpoint's temperature; percent; confidently wrong = a wrong class at "
+            f"confidence >= {threshold}, which the robot would act on):\n\n" + "\n".join(lines))
 
 
 def _fold_job(job: dict) -> dict:
@@ -345,11 +384,14 @@ def _score_checkpoints(args: argparse.Namespace, data: WindowDataset, out: Path)
         f"{m['calibration']['mean_confidence']:.3f} ({m['calibration']['mean_confidence_uncalibrated']:.3f} at T = 1). "
         f"Reliability diagram: {m['reliability_diagram']}." for m in models)
     shas = ", ".join(m["weights_sha256"][:12] for m in models)
+    classes_md = per_class_markdown(models)
     _write(out / "eval.md", f"# Recognition on {args.data}\n\nModel(s) {shas}, {models[0]['result']['n']} windows. "
            f"Percent; occlusions mean ± std over {args.realizations} realizations.\n\n{md}\n\n{cal_md}\n\n"
+           f"{classes_md}\n\n"
            f"{MASKING_LINK}\n\n" + "\n".join(f"![Reliability diagram]({m['reliability_diagram']})" for m in models) + "\n")
     print(md)
     print(cal_md)
+    print(classes_md)
     return 0
 
 

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -123,3 +125,29 @@ def test_cli_scores_several_checkpoints_in_one_table(small, tmp_path, capsys):
     assert "result" not in report
     assert (out / "masking_curves.png").read_bytes()[:4] == b"\x89PNG"
     assert (out / "reliability_1.png").exists()
+
+
+def test_per_class_summary_counts_confidently_wrong_windows():
+    from sg.recognition.evaluate import per_class_summary
+
+    probs = np.array([[0.9, 0.1], [0.2, 0.8], [0.6, 0.4], [0.75, 0.25]])
+    labels = np.array([0, 0, 1, 1])
+    s = per_class_summary(probs, labels, ("a", "b"), threshold=0.7)
+    assert s["per_class"]["a"] == {"windows": 2, "accuracy": 0.5, "confident_wrong": 0.5}   # 0.8 for b is acted on
+    assert s["per_class"]["b"] == {"windows": 2, "accuracy": 0.0, "confident_wrong": 0.5}   # 0.6 is below it
+    assert s["all"] == {"windows": 4, "accuracy": 0.25, "confident_wrong": 0.5}
+
+
+def test_cli_reports_per_class_accuracy_and_confidently_wrong(small, tmp_path, capsys):
+    torch.manual_seed(0)
+    model = DualStreamGCN(ModelConfig.small(), len(small.classes))
+    ckpt = tmp_path / "m.safetensors"
+    save_checkpoint(ckpt, model, {"classes": list(small.classes), "layout": "hri53", "model_config": model.config.to_dict()})
+    small.save(tmp_path / "w.npz")
+    assert main(["--data", str(tmp_path / "w.npz"), "--out", str(tmp_path / "ev"), "--checkpoint", str(ckpt),
+                 "--realizations", "1", "--threads", "1"]) == 0
+    report = json.loads((tmp_path / "ev" / "eval.json").read_text())
+    rows = report["calibration"]["per_class"]["per_class"]
+    assert set(rows) == set(small.classes) and sum(r["windows"] for r in rows.values()) == len(small)
+    md = (tmp_path / "ev" / "eval.md").read_text()
+    assert "confidently wrong" in md and "| **all** |" in md
