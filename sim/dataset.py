@@ -51,6 +51,7 @@ from sg.core.cli import NameList
 from sg.core.skeleton import LAYOUTS, split_wholebody  # noqa: E402
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
 from sg.recognition.windows import WindowDataset, slice_windows  # noqa: E402
+from sim.motion.participants import POOL_SIZES  # noqa: E402
 from sim.motion.styles import HELD_OUT, STYLE_MODES  # noqa: E402
 from sim.sensors import SENSING_MODES, sensing_unavailable  # noqa: E402
 
@@ -360,8 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim.dataset", formatter_class=_HelpFormatter,
                                 description=__doc__ + "\nThe sg-windows/1 format: docs/architecture.md; the pools: "
                                             "docs/protocols.md.\n")
-    p.add_argument("--pool", default="lab", choices=("lab", "adapt", "live", "heldout"),
-                   help="participant pool to perform")
+    p.add_argument("--pool", default="lab", choices=tuple(POOL_SIZES), help="participant pool to perform")
     p.add_argument("--out", type=Path, required=True, default=argparse.SUPPRESS,
                    help="output .npz (sg-windows/1), written atomically")
     p.add_argument("--classes", nargs="+", action=NameList, default=["all"], metavar="NAME",
@@ -418,6 +418,8 @@ def main(argv: list[str] | None = None) -> None:
     if "idle" not in classes:
         p.error("--classes must include idle: windows outside a gesture are labelled idle")
     cfg = DatasetConfig(sensing=args.sensing, layout=args.layout, idle_per_take=args.idle_per_take)
+    if args.recordings is not None and args.styles != "natural":
+        p.error("--styles restyles generated takes; recording files (--recordings) keep the motion they hold")
     if args.recordings is not None:
         files = sorted(args.recordings.rglob("*.npz"))
         if not files:
@@ -427,7 +429,7 @@ def main(argv: list[str] | None = None) -> None:
     else:
         tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants, styles=args.styles)
     meta = dict(pool=args.pool, seed=args.seed, takes=args.takes, sensing=args.sensing, command=" ".join(sys.argv))
-    if args.styles != "natural" and args.recordings is None:
+    if args.styles != "natural":
         meta.update(styles=args.styles, held_out_styles=HELD_OUT)
     ds = build(tasks, classes, cfg, workers=args.workers or os.cpu_count() or 1, progress=not args.no_progress,
                meta=meta)

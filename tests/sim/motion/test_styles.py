@@ -50,3 +50,12 @@ def test_the_dataset_performs_the_split_it_is_asked_for():
     assert {t.styles for t in tasks} == {"held-out"}
     rec = _recording(next(t for t in tasks if t.gesture == "scratch_head" and t.participant == 0), None)
     assert rec.meta["style"]["scratch"] == "side"
+
+
+def test_the_dataset_cli_refuses_styles_for_recording_files(tmp_path, capsys):
+    from sim.dataset import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--recordings", str(tmp_path), "--styles", "held-out", "--out", str(tmp_path / "x.npz")])
+    assert exc.value.code == 2 and "--styles" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
