@@ -51,6 +51,7 @@ from sg.core.cli import NameList
 from sg.core.skeleton import LAYOUTS, split_wholebody  # noqa: E402
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES  # noqa: E402
 from sg.recognition.windows import WindowDataset, slice_windows  # noqa: E402
+from sim.motion.capture import HAND_SOURCES  # noqa: E402
 from sim.motion.participants import POOL_SIZES  # noqa: E402
 from sim.motion.styles import HELD_OUT, STYLE_MODES  # noqa: E402
 from sim.sensors import SENSING_MODES, sensing_unavailable  # noqa: E402
@@ -96,6 +97,7 @@ class Task:
     path: str = ""          # a recording file instead of a generated performance
     lead_in_s: float = -1.0  # exact idle lead-in of a generated take (< 0: drawn from the seed, see lead_in_of)
     styles: str = "natural"  # sim.motion.styles.STYLE_MODES: the person's own styles, or the held-out split's
+    hands: str = "measured"  # sim.motion.capture.HAND_SOURCES: the generator's hands, or a finger-less rig's
 
 
 LABEL_RULE = ("gesture span = meta['segments'] onset start .. retraction end (a recording without segments: each "
@@ -137,8 +139,10 @@ def _recording(task: Task, cfg: DatasetConfig):
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
     from sim.motion.styles import restyle
+    from sim.motion.capture import fingerless, pick_hands
     person = restyle(make_pool(task.pool)[task.participant], task.gesture, task.styles, task.seed)
-    return perform(person, task.gesture, task.take, lead_in_s=lead_in_of(task, cfg), jitter_lead_in=False)
+    rec = perform(person, task.gesture, task.take, lead_in_s=lead_in_of(task, cfg), jitter_lead_in=False)
+    return fingerless(rec, pick_hands(task.hands, task.seed))
 
 
 def gesture_spans(rec, margin_s: float) -> list[tuple[float, float]]:
@@ -290,7 +294,7 @@ def _run(args: tuple[Task, DatasetConfig]) -> dict:
 
 
 def make_tasks(pool: str, classes: tuple[str, ...], takes: int, seed: int, participants: int | None = None,
-               styles: str = "natural") -> list[Task]:
+               styles: str = "natural", hands: str = "measured") -> list[Task]:
     """One task per (participant, gesture, take) with a per-task seed derived from ``seed``."""
     from sim.motion.participants import make_pool
 
@@ -300,7 +304,7 @@ def make_tasks(pool: str, classes: tuple[str, ...], takes: int, seed: int, parti
         for g, gesture in enumerate(classes):
             for take in range(takes):
                 s = int(np.random.SeedSequence([seed, p, ALL_CLASSES.index(gesture), take]).generate_state(1)[0])
-                tasks.append(Task(p, gesture, take, s, pool, styles=styles))
+                tasks.append(Task(p, gesture, take, s, pool, styles=styles, hands=hands))
     return tasks
 
 
@@ -382,6 +386,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="natural: each person's own gesture styles; without-held-out: never a style of "
                         "sim.motion.styles.HELD_OUT (a training set); held-out: every styled gesture in its held-out "
                         "style (a test set of motion the training set never showed)")
+    p.add_argument("--hands", default="measured", choices=HAND_SOURCES,
+                   help="measured: the generator's articulated hands; forearm / hand-frame: both hands replaced by the "
+                        "relaxed template, as a finger-less motion-capture rig records them (sim.motion.capture); "
+                        "mixed: one of the three per take, drawn from its seed")
     p.add_argument("--layout", default="hri53", choices=sorted(LAYOUTS), help="skeleton layout of the windows")
     p.add_argument("--idle-per-take", type=int, default=DatasetConfig.idle_per_take,
                    help="windows wholly outside a gesture take's span kept as idle (transitions are always kept)")
@@ -418,8 +426,9 @@ def main(argv: list[str] | None = None) -> None:
     if "idle" not in classes:
         p.error("--classes must include idle: windows outside a gesture are labelled idle")
     cfg = DatasetConfig(sensing=args.sensing, layout=args.layout, idle_per_take=args.idle_per_take)
-    if args.recordings is not None and args.styles != "natural":
-        p.error("--styles restyles generated takes; recording files (--recordings) keep the motion they hold")
+    if args.recordings is not None and (args.styles != "natural" or args.hands != "measured"):
+        p.error("--styles and --hands change generated takes; recording files (--recordings) keep the motion they "
+                "hold")
     if args.recordings is not None:
         files = sorted(args.recordings.rglob("*.npz"))
         if not files:
@@ -427,10 +436,13 @@ def main(argv: list[str] | None = None) -> None:
         tasks = [Task(-1, "", k, int(np.random.SeedSequence([args.seed, k]).generate_state(1)[0]), path=str(f))
                  for k, f in enumerate(files)]
     else:
-        tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants, styles=args.styles)
+        tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants, styles=args.styles,
+                           hands=args.hands)
     meta = dict(pool=args.pool, seed=args.seed, takes=args.takes, sensing=args.sensing, command=" ".join(sys.argv))
     if args.styles != "natural":
         meta.update(styles=args.styles, held_out_styles=HELD_OUT)
+    if args.hands != "measured":
+        meta.update(hands=args.hands)
     ds = build(tasks, classes, cfg, workers=args.workers or os.cpu_count() or 1, progress=not args.no_progress,
                meta=meta)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -415,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     d = TrainConfig()
     p = make_parser("python -m sg.recognition.train", "Train the SocioGesture dual-stream recognizer on an sg-windows/1 dataset "
                                             "(training defaults are the paper's Table 7; docs/protocols.md, P1).")
-    p.add_argument("--data", required=True, default=argparse.SUPPRESS, help="training windows (.npz, format sg-windows/1)")
+    p.add_argument("--data", required=True, nargs="+", default=argparse.SUPPRESS, metavar="NPZ",
+                   help="training windows (.npz, format sg-windows/1); several files are joined (same classes)")
     p.add_argument("--out", required=True, default=argparse.SUPPRESS,
                    help="output folder: model.safetensors, last.* resume point, history.json")
     p.add_argument("--val", default=None, help="held-out windows (.npz) evaluated after every epoch; unset: none")
@@ -458,13 +459,14 @@ def main(argv: list[str] | None = None) -> int:
     """CLI entry point."""
     args = build_parser().parse_args(argv)
     try:
-        dataset = WindowDataset.load(args.data)
+        parts = [WindowDataset.load(path) for path in args.data]
+        dataset = parts[0] if len(parts) == 1 else WindowDataset.concat(parts)
         val = WindowDataset.load(args.val) if args.val else None
         if args.val_subjects:
             held = [s.strip() for s in args.val_subjects.split(",") if s.strip()]
             unknown = sorted(set(held) - set(dataset.subject.tolist()))
             if unknown:
-                raise TrainConfigError(f"--val-subjects: {unknown} not among the subjects of {args.data}")
+                raise TrainConfigError(f"--val-subjects: {unknown} not among the subjects of {' '.join(args.data)}")
             mask = np.isin(dataset.subject, held)
             val = dataset.subset(mask) if val is None else WindowDataset.concat([val, dataset.subset(mask)])
             dataset = dataset.subset(~mask)
@@ -477,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
                              loss=LossConfig(cons_warmup_epochs=args.cons_warmup_epochs))
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
                      progress=not args.quiet,
-                     extra_metadata={"dataset_path": str(args.data),
+                     extra_metadata={"dataset_path": " ".join(args.data),
                                      "command": " ".join(shlex.quote(a) for a in
                                                          ["python", "-m", "sg.recognition.train",
                                                           *(argv if argv is not None else sys.argv[1:])])},

@@ -141,3 +141,17 @@ def test_a_broken_recording_is_named_in_the_error(tmp_path):
     np.savez(bad, joints=np.zeros((3, 5, 3), np.float32))
     with pytest.raises(DatasetBuildError, match="broken.npz"):
         build([Task(-1, "", 0, 0, path=str(bad))], ORIGINAL_CLASSES, workers=1, progress=False)
+
+
+def test_hands_option_replaces_only_the_hands_of_generated_takes(tmp_path):
+    measured, forearm = (make_tasks("lab", ALL_CLASSES, 1, 0, participants=1, hands=h) for h in ("measured", "forearm"))
+    assert all(t.hands == "forearm" for t in forearm)
+    come_m = next(t for t in measured if t.gesture == "come")
+    come_f = next(t for t in forearm if t.gesture == "come")
+    a, b = (dataset_module._recording(t, DatasetConfig()) for t in (come_m, come_f))
+    body = slice(0, 91)   # body, feet and face keypoints: the hands start at 91
+    np.testing.assert_array_equal(a.joints[:, body], b.joints[:, body])
+    assert not np.allclose(a.joints[:, 91:], b.joints[:, 91:], atol=1e-3)
+    assert b.meta["hands"].startswith("posed from the wrist (forearm)")
+    with pytest.raises(SystemExit):
+        main(["--recordings", str(tmp_path), "--out", str(tmp_path / "x.npz"), "--hands", "forearm"])

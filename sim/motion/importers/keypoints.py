@@ -44,7 +44,7 @@ from sim.motion.importers import MotionImportError, read_input
 from sim.motion.importers.frame import (MIRROR_X, SMOOTHER_PARAMS, UNIT_SCALES, UP_ROTATIONS, left_vector, resample,
                                         smooth, to_participant_frame)
 from sim.motion.importers.templates import (FACE_TEMPLATE, FOOT_TEMPLATE, HAND_TEMPLATE, HEAD_PIVOT_FRACTION, body_axes,
-                                            face_points, foot_local, hand_axes, hand_local, palm_hint, unit)
+                                            face_points, foot_local, relaxed_hand_on_forearm, unit)
 from sim.motion import face
 
 FORMAT = "coco-wholebody-3d/1"
@@ -213,12 +213,8 @@ def _fill_face(points: np.ndarray) -> None:
 
 def _fill_hand(points: np.ndarray, side: str, stature: float) -> None:
     """A relaxed hand continuing the forearm, its palm down or toward the body."""
-    wrist = points[:, sk.LEFT_WRIST if side == "left" else sk.RIGHT_WRIST]
-    elbow = points[:, sk.LEFT_ELBOW if side == "left" else sk.RIGHT_ELBOW]
-    along = unit(wrist - elbow)
-    rot = hand_axes(side, along, palm_hint(side, along, left_vector(points)))
     offset = sk.LEFT_HAND_OFFSET if side == "left" else sk.RIGHT_HAND_OFFSET
-    points[:, offset:offset + 21] = wrist[:, None] + np.einsum("tij,kj->tki", rot, hand_local(stature))
+    points[:, offset:offset + 21] = relaxed_hand_on_forearm(points, side, stature, left_vector(points))
 
 
 def _fill_foot(points: np.ndarray, side: str, stature: float, floor: float) -> None:

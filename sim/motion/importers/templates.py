@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from sg.core import skeleton as sk
 from sim.motion import face
 from sim.motion.hand import SHAPES, hand_points
 
@@ -80,6 +81,15 @@ def palm_hint(side: str, along: np.ndarray, left: np.ndarray) -> np.ndarray:
     inward = unit(left) * (-1.0 if side == "left" else 1.0)
     vertical = np.abs(along[..., 2:3]) > 0.8
     return np.where(vertical, inward, down)
+
+
+def relaxed_hand_on_forearm(points: np.ndarray, side: str, stature: float, left: np.ndarray) -> np.ndarray:
+    """(T, 21, 3) relaxed hand continuing the forearm of (T, 133, 3) keypoints, palm down or toward the body."""
+    wrist = points[:, sk.LEFT_WRIST if side == "left" else sk.RIGHT_WRIST]
+    elbow = points[:, sk.LEFT_ELBOW if side == "left" else sk.RIGHT_ELBOW]
+    along = unit(wrist - elbow)
+    rot = hand_axes(side, along, palm_hint(side, along, left))
+    return wrist[:, None] + np.einsum("tij,kj->tki", rot, hand_local(stature))
 
 
 def foot_local(side: str, stature: float, ankle_height: float) -> np.ndarray:
