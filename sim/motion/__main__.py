@@ -17,13 +17,17 @@ import json
 import os
 import sys
 import tempfile
+import zlib
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
+from sim.motion.capture import HAND_SOURCES, fingerless, pick_hands
 from sim.motion.gestures import GESTURES, perform
 from sim.motion.participants import POOL_SIZES, make_pool
 from sim.motion.recording import save_recording
+from sim.motion.styles import STYLE_MODES, restyle
 
 
 def _gestures(value: str) -> list[str]:
@@ -55,12 +59,17 @@ def _build(args: argparse.Namespace) -> int:
     files = []
     jobs = [(p, g, k) for p in people for g in args.gestures for k in range(args.takes)]
     for person, gesture, take in tqdm(jobs, desc=f"pool {args.pool}", unit="take", disable=args.no_progress):
-        rec = perform(person, gesture, take, lead_in_s=args.lead_in, tail_s=args.tail, fps=args.fps)
+        seed = int(np.random.SeedSequence([zlib.crc32(f"{person.participant_id}/{gesture}".encode()), take])
+                   .generate_state(1)[0])
+        styled = restyle(person, gesture, args.styles, seed)
+        rec = perform(styled, gesture, take, lead_in_s=args.lead_in, tail_s=args.tail, fps=args.fps)
+        rec = fingerless(rec, pick_hands(args.hands, seed))
         path = save_recording(out / person.participant_id / f"{gesture}_t{take:02d}.npz", rec)
         files.append({"path": str(path.relative_to(out)), "participant": person.participant_id, "label": gesture,
                       "take": take, "frames": rec.num_frames, "phases": rec.phases.tolist()})
     manifest = {
         "format": "sg-recording-set/1", "pool": args.pool, "fps": args.fps, "takes": args.takes,
+        "styles": args.styles, "hands": args.hands,
         "gestures": list(args.gestures),
         "participants": [{"participant_id": p.participant_id, **p.as_meta()} for p in people],
         "recordings": files,
@@ -136,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--fps", type=float, default=30.0, help="frame rate of the recordings")
     build.add_argument("--lead-in", type=float, default=1.0, help="idle seconds before each gesture, jittered per take")
     build.add_argument("--tail", type=float, default=1.0, help="idle seconds after each gesture, jittered per take")
+    build.add_argument("--styles", choices=STYLE_MODES, default="natural",
+                       help="natural: each person's own styles; without-held-out / held-out: the style split of "
+                            "sim.motion.styles")
+    build.add_argument("--hands", choices=HAND_SOURCES, default="measured",
+                       help="measured: the generator's hands; forearm / hand-frame: the relaxed template a finger-less "
+                            "capture rig gives (sim.motion.capture); mixed: one of the three per take")
     progress_flags(build)
     build.set_defaults(func=_build)
 

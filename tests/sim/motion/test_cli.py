@@ -24,6 +24,15 @@ def test_build_writes_every_take_and_a_manifest(tmp_path):
     assert (tmp_path / "live01" / "wave_t01.npz").exists()
 
 
+def test_build_writes_finger_less_held_out_style_takes(tmp_path):
+    assert main(["build", "--pool", "heldout", "--out", str(tmp_path), "--takes", "1", "--gestures", "wave",
+                 "--participants", "1", "--styles", "held-out", "--hands", "forearm", "--quiet"]) == 0
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["styles"] == "held-out" and manifest["hands"] == "forearm"
+    rec = load_recording(tmp_path / manifest["recordings"][0]["path"])
+    assert rec.meta["hands"].startswith("posed from the wrist (forearm)")
+
+
 def test_sheet_writes_a_png(tmp_path):
     out = tmp_path / "sheet.png"
     assert main(["sheet", "--out", str(out), "--participants", "2", "--gestures", "salute,phone_call"]) == 0
