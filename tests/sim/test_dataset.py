@@ -155,3 +155,11 @@ def test_hands_option_replaces_only_the_hands_of_generated_takes(tmp_path):
     assert b.meta["hands"].startswith("posed from the wrist (forearm)")
     with pytest.raises(SystemExit):
         main(["--recordings", str(tmp_path), "--out", str(tmp_path / "x.npz"), "--hands", "forearm"])
+
+
+def test_the_fitted_noise_model_changes_the_keypoints_and_is_recorded(recordings, tmp_path):
+    paths, _, _ = recordings
+    modelled = build(_tasks(paths), ORIGINAL_CLASSES, workers=1, progress=False)
+    fitted = build(_tasks(paths), ORIGINAL_CLASSES, DatasetConfig(noise_model="fitted"), workers=1, progress=False)
+    assert fitted.meta["config"]["noise_model"] == "fitted" and modelled.meta["config"]["noise_model"] == "modelled"
+    assert fitted.body.shape == modelled.body.shape and not np.allclose(fitted.body, modelled.body)
