@@ -100,13 +100,13 @@ def live_pool_specs(config: GreeterConfig) -> list[TrialSpec]:
 
 
 def recording_specs(config: GreeterConfig) -> list[TrialSpec]:
-    """One trial per sg-recording/1 file of ``config.recordings`` (label = gesture), by file name."""
+    """One trial per sg-recording/1 file under ``config.recordings``, subfolders included (label = gesture), by path."""
     from sim.motion.recording import load_recording
 
     folder = Path(config.recordings)
     if not folder.is_dir():
         raise ProtocolError(f"--recordings {folder}: not a folder")
-    files = sorted(folder.glob("*.npz"))
+    files = sorted(folder.rglob("*.npz"))   # sim.motion build writes one subfolder per participant
     if not files:
         raise ProtocolError(f"--recordings {folder}: no .npz recordings in it")
     specs: list[TrialSpec] = []

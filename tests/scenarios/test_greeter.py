@@ -59,6 +59,8 @@ def test_recordings_folder_gives_one_trial_per_file(tmp_path):
     assert [s.seed for s in specs] == [trial_seed(4, i) for i in range(3)]
     only_stop = recording_specs(GreeterConfig(recordings=str(tmp_path), gestures=("stop",)))
     assert [s.gesture for s in only_stop] == ["stop"]
+    save_recording(tmp_path / "mocap-3" / "wave_t00.npz", _rec("wave", "mocap-3"))   # as sim.motion build lays them out
+    assert [s.participant for s in recording_specs(GreeterConfig(recordings=str(tmp_path)))][-1] == "mocap-3"
 
 
 def test_unlabeled_recording_is_rejected_by_name(tmp_path):
