@@ -26,8 +26,11 @@ windows and ``lab01/wave/take3#idle`` its idle windows, so clip-level evaluation
 
 No RGB is rendered: boxes come from an 80x60 segmentation render on every second frame (a
 missed detection zeroes that frame's confidences) and keypoint visibility from ray casts on
-every frame. Work is spread over processes; the output is identical for a given seed whatever
-the number of workers.
+every frame. ``--hands`` gives generated takes a finger-less capture rig's hands
+(``sim.motion.capture``) and ``--noise-model fitted`` draws the rendered sensor from its fit to
+MediaPipe, so a training set can hold what recorded motion looks like (docs/protocols.md, P1c).
+Work is spread over processes; the output is identical for a given seed whatever the number of
+workers.
 """
 
 from __future__ import annotations
@@ -81,7 +84,7 @@ class DatasetConfig:
     stride: int = 8
     layout: str = "hri53"
     sensing: str = "rendered"
-    noise_model: str = "modelled"                  # rendered sensing: sim.world.NOISE_MODELS (modelled or fitted)
+    noise_model: str = "modelled"                  # rendered sensing: sim.sensors.NOISE_MODELS (modelled or fitted)
     seg_downscale: int = 8                         # 80x60 segmentation: boxes only decide detection
     detect_every: int = 2                          # run the detector on every 2nd sensed frame (15 Hz)
 
@@ -137,10 +140,10 @@ def _recording(task: Task, cfg: DatasetConfig):
     if task.path:
         from sim.motion.recording import load_recording
         return load_recording(task.path)
+    from sim.motion.capture import fingerless, pick_hands
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
     from sim.motion.styles import restyle
-    from sim.motion.capture import fingerless, pick_hands
     person = restyle(make_pool(task.pool)[task.participant], task.gesture, task.styles, task.seed)
     rec = perform(person, task.gesture, task.take, lead_in_s=lead_in_of(task, cfg), jitter_lead_in=False)
     return fingerless(rec, pick_hands(task.hands, task.seed))
