@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import sim.dataset as dataset_module
+from sg.core import skeleton as sk
 from sg.core.types import ALL_CLASSES, ORIGINAL_CLASSES
 from sg.recognition.windows import WindowDataset
 from sim.dataset import (DatasetConfig, Task, build, gesture_spans, in_span, keep_idle, lead_in_of, main,
@@ -143,18 +144,20 @@ def test_a_broken_recording_is_named_in_the_error(tmp_path):
         build([Task(-1, "", 0, 0, path=str(bad))], ORIGINAL_CLASSES, workers=1, progress=False)
 
 
-def test_hands_option_replaces_only_the_hands_of_generated_takes(tmp_path):
+def test_hands_option_replaces_only_the_hands_of_generated_takes(tmp_path, capsys):
     measured, forearm = (make_tasks("lab", ALL_CLASSES, 1, 0, participants=1, hands=h) for h in ("measured", "forearm"))
     assert all(t.hands == "forearm" for t in forearm)
     come_m = next(t for t in measured if t.gesture == "come")
     come_f = next(t for t in forearm if t.gesture == "come")
     a, b = (dataset_module._recording(t, DatasetConfig()) for t in (come_m, come_f))
-    body = slice(0, 91)   # body, feet and face keypoints: the hands start at 91
+    body = slice(0, sk.LEFT_HAND_OFFSET)   # body, feet and face keypoints come before the hands
     np.testing.assert_array_equal(a.joints[:, body], b.joints[:, body])
-    assert not np.allclose(a.joints[:, 91:], b.joints[:, 91:], atol=1e-3)
+    assert not np.allclose(a.joints[:, body.stop:], b.joints[:, body.stop:], atol=1e-3)
     assert b.meta["hands"].startswith("posed from the wrist (forearm)")
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         main(["--recordings", str(tmp_path), "--out", str(tmp_path / "x.npz"), "--hands", "forearm"])
+    assert exc.value.code == 2 and "--hands" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
 
 
 def test_the_fitted_noise_model_changes_the_keypoints_and_is_recorded(recordings, tmp_path):
