@@ -392,7 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--styles", default="natural", choices=STYLE_MODES,
                    help="natural: each person's own gesture styles; without-held-out: never a style of "
                         "sim.motion.styles.HELD_OUT (a training set); held-out: every styled gesture in its held-out "
-                        "style (a test set of motion the training set never showed)")
+                        "style (a test set of motion the training set never showed); any: every take in a style drawn "
+                        "from all of the gesture's styles (a training set that covers them all)")
     p.add_argument("--hands", default="measured", choices=HAND_SOURCES,
                    help="measured: the generator's articulated hands; forearm / hand-frame: both hands replaced by the "
                         "relaxed template, as a finger-less motion-capture rig records them (sim.motion.capture); "

@@ -1,7 +1,8 @@
 """Full mode: the MuJoCo world, the rendered perception stack and the world's G1, one frame per tick.
 
 The trials are those of ``scenarios.greeter`` for the same pool, takes and seed (participants x
-gestures x takes of ``live_pool_specs``, placed by ``scenarios.trial.placement``), and the
+gestures x takes of ``live_pool_specs``, placed by ``scenarios.trial.placement``), or one per file of
+a folder of recordings as ``scenarios.greeter --recordings`` plays them, and the
 world, stack and robot are wired by ``scenarios.trial.make_closed_loop``, so a full-mode episode
 is the protocol's trial with the environment's policy in the loop.
 """
@@ -29,6 +30,7 @@ class FullModeConfig:
     seed: int = 0                             # trial seeds, as scenarios.greeter --seed
     sensing: str = "rendered"                 # or "ground-truth"
     checkpoint: str = DEFAULT_CHECKPOINT
+    recordings: str | None = None             # a folder of sg-recording/1 files instead of the pool
 
     def __post_init__(self):
         unknown = [g for g in self.gestures if g not in ALL_CLASSES]
@@ -48,16 +50,20 @@ class LiveWorld:
     images = True
 
     def __init__(self, config: FullModeConfig = FullModeConfig(), recognizer=None):
-        from scenarios.greeter import GreeterConfig, live_pool_specs
+        from scenarios.greeter import GreeterConfig, live_pool_specs, recording_specs
         from scenarios.trial import TrialConfig, make_closed_loop
         from sg.runtime.backends import load_recognizer
         from sim.motion.participants import make_pool
 
         self.config = config
-        participants = config.participants or len(make_pool(config.pool))
-        self._specs = live_pool_specs(GreeterConfig(
-            participants=participants, trials=config.takes, gestures=tuple(config.gestures),
-            seed=config.seed, pool=config.pool, sensing=config.sensing))
+        if config.recordings is not None:
+            self._specs = recording_specs(GreeterConfig(gestures=tuple(config.gestures), seed=config.seed,
+                                                        sensing=config.sensing, recordings=config.recordings))
+        else:
+            participants = config.participants or len(make_pool(config.pool))
+            self._specs = live_pool_specs(GreeterConfig(
+                participants=participants, trials=config.takes, gestures=tuple(config.gestures),
+                seed=config.seed, pool=config.pool, sensing=config.sensing))
         self._trial_config = TrialConfig()
         self.recognizer = recognizer if recognizer is not None else load_recognizer(config.checkpoint)
         self._closed_loop = make_closed_loop(self.recognizer, sensing=config.sensing, world_seed=config.seed)

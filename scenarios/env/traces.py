@@ -427,6 +427,22 @@ def _worker_trial(index: int) -> tuple[int, dict, list[dict]]:
     return index, trial, frames
 
 
+def recorded_pool(config) -> str:
+    """The pool a trace set is of: the config's, or for a recording folder the pool its manifest names.
+
+    A folder that ``sim.motion build --pool live`` wrote is still the live pool, so ``scenarios.tune``
+    refuses it as it refuses live traces; a folder without a manifest is "recordings".
+    """
+    if config.recordings is None:
+        return config.pool
+    manifest = Path(config.recordings) / "manifest.json"
+    try:
+        pool = json.loads(manifest.read_text(encoding="utf-8")).get("pool")
+    except (OSError, ValueError, AttributeError):
+        pool = None
+    return pool if isinstance(pool, str) and pool else "recordings"
+
+
 def record_traces(config, workers: int = 1, progress: bool = True, recognizer=None) -> TraceSet:
     """Record every trial of ``config`` (a ``FullModeConfig``) in full mode; trial order is fixed."""
     from tqdm import tqdm
@@ -440,9 +456,10 @@ def record_traces(config, workers: int = 1, progress: bool = True, recognizer=No
     meta = {"generator": "scenarios.env.traces", "config": asdict(config) | {"gestures": list(config.gestures)},
             "model_version": str(getattr(backend.recognizer, "version", "")), "window": backend.window,
             "stride": backend.stride, "hfov_rad": backend.robot.config.camera.hfov_rad, "sensing": config.sensing}
-    builder = TraceBuilder(backend.classes, backend.fps, config.pool, backend.image_size, meta)
+    pool = recorded_pool(config)
+    builder = TraceBuilder(backend.classes, backend.fps, pool, backend.image_size, meta)
     results: dict[int, tuple[dict, list[dict]]] = {}
-    bar = tqdm(total=backend.num_trials, desc=f"recording {config.pool} traces", unit="trial", disable=not progress)
+    bar = tqdm(total=backend.num_trials, desc=f"recording {pool} traces", unit="trial", disable=not progress)
     if workers <= 1 or recognizer is not None:
         for i in range(backend.num_trials):
             results[i] = record_trial(session, i)
@@ -482,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gestures", nargs="+", action=NameList, default=list(ALL_CLASSES), metavar="NAME",
                    help="gestures to record, space- or comma-separated")
     p.add_argument("--takes", type=int, default=1, help="takes per gesture per participant")
+    p.add_argument("--recordings", metavar="DIR", default=None,
+                   help="one trial per sg-recording/1 file under DIR (subfolders included), as scenarios.greeter "
+                        "--recordings plays them, instead of the pool (e.g. a `sim.motion build --hands forearm` folder)")
     p.add_argument("--seed", type=int, default=0, help="trial seed (placement, sensor noise), as scenarios.greeter --seed")
     from sim.sensors import SENSING_MODES   # here, so that reading traces does not import the simulator
 
@@ -505,7 +525,8 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         config = FullModeConfig(pool=args.pool, participants=args.participants, gestures=tuple(args.gestures),
-                                takes=args.takes, seed=args.seed, sensing=args.sensing, checkpoint=args.checkpoint)
+                                takes=args.takes, seed=args.seed, sensing=args.sensing, checkpoint=args.checkpoint,
+                                recordings=args.recordings)
         if args.workers < 0 or args.threads < 0:
             raise ValueError(f"--workers and --threads must be >= 0 (0: automatic), got {args.workers}, {args.threads}")
         workers = args.workers or os.cpu_count() or 1

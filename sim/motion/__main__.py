@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--tail", type=float, default=1.0, help="idle seconds after each gesture, jittered per take")
     build.add_argument("--styles", choices=STYLE_MODES, default="natural",
                        help="natural: each person's own styles; without-held-out / held-out: the style split of "
-                            "sim.motion.styles")
+                            "sim.motion.styles; any: each take in a style drawn from all of the gesture's styles")
     build.add_argument("--hands", choices=HAND_SOURCES, default="measured",
                        help="measured: the generator's hands; forearm / hand-frame: the relaxed template a finger-less "
                             "capture rig gives (sim.motion.capture); mixed: one of the three per take")

@@ -8,7 +8,10 @@ other styles in what the camera sees: hand height, which joints move, one hand o
 - ``"natural"``: each person's own styles (the pools as drawn);
 - ``"without-held-out"``: a take whose natural style is the held-out one is performed in one of
   the other styles instead (drawn from the take's seed), so no window shows a held-out style;
-- ``"held-out"``: every take of a styled gesture is performed in its held-out style.
+- ``"held-out"``: every take of a styled gesture is performed in its held-out style;
+- ``"any"``: every take of a styled gesture is performed in a style drawn uniformly from all of the
+  gesture's styles (from the take's seed), so a training set shows every style the generator draws,
+  not only those its few people happen to have (no lab person scratches the side of the head).
 
 ``idle`` and ``handshake`` have no discrete style and are performed naturally in every mode.
 """
@@ -21,7 +24,7 @@ import numpy as np
 
 from sim.motion.participants import Participant
 
-STYLE_MODES = ("natural", "without-held-out", "held-out")
+STYLE_MODES = ("natural", "without-held-out", "held-out", "any")
 
 # gesture -> (the Participant.style key, every style the generator draws)
 STYLE_CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -56,7 +59,9 @@ def restyle(person: Participant, gesture: str, mode: str, seed: int) -> Particip
         return person
     key, choices = STYLE_CHOICES[gesture]
     held = HELD_OUT[gesture]
-    if mode == "held-out":
+    if mode == "any":
+        value = choices[int(np.random.default_rng([seed, 11]).integers(len(choices)))]
+    elif mode == "held-out":
         value = held
     elif person.style[key] != held:
         return person

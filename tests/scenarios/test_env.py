@@ -382,3 +382,24 @@ def test_fast_mode_replays_full_mode_trials_faithfully(scripted, tmp_path):
         assert a["min_distance_m"] >= 1.0 and b["min_distance_m"] >= 1.0
     come = next(r for r in fast if r["gesture"] == "come")
     assert come["first_action"] == "approach" and come["success"] and come["min_distance_m"] >= 1.0
+
+
+def test_traces_of_a_recording_folder_play_its_files_and_name_its_pool(scripted, tmp_path):
+    """`scenarios.env.traces --recordings`: one trial per file, as scenarios.greeter plays them."""
+    from scenarios.env.live import FullModeConfig
+    from scenarios.env.traces import record_traces, recorded_pool
+    from sim.motion.__main__ import main as motion
+
+    folder = tmp_path / "rec"
+    assert motion(["build", "--pool", "adapt", "--participants", "1", "--gestures", "stop", "--takes", "1",
+                   "--hands", "forearm", "--out", str(folder), "--no-progress"]) == 0
+    config = FullModeConfig(gestures=("stop", "wave"), recordings=str(folder))
+    traces = record_traces(config, recognizer=scripted(_come_after(1.5)), progress=False)
+    assert traces.pool == "adapt" and traces.num_trials == 1      # the manifest's pool: tune refuses a live one
+    assert list(traces.trials["gesture"]) == ["stop"] and list(traces.trials["participant"]) == ["adapt01"]
+    assert traces.meta["config"]["recordings"] == str(folder)
+    (folder / "manifest.json").unlink()
+    assert recorded_pool(config) == "recordings"
+    with pytest.raises(ValueError, match="no recording of the selected gestures"):
+        record_traces(FullModeConfig(gestures=("come",), recordings=str(folder)), recognizer=scripted(_come_after(1.5)),
+                      progress=False)

@@ -33,6 +33,16 @@ def test_the_modes_restyle_only_what_they_say():
         restyle(lab10, "wave", "unseen", 0)
 
 
+def test_any_draws_every_style_of_a_gesture_from_the_takes_seed():
+    """A training set in "any" shows every style, also those no lab person has (the side scratch of lab10 only)."""
+    lab01 = make_pool("lab")[0]
+    for gesture, (key, choices) in STYLE_CHOICES.items():
+        drawn = [restyle(lab01, gesture, "any", seed).style[key] for seed in range(40)]
+        assert set(drawn) == set(choices), gesture
+        assert drawn == [restyle(lab01, gesture, "any", seed).style[key] for seed in range(40)]
+    assert restyle(lab01, "idle", "any", 0) is lab01
+
+
 def test_a_held_out_style_is_motion_the_other_styles_do_not_make():
     person = make_pool("lab")[0]           # stops with the palm at the chest
     assert person.style["stop"] == "chest"
