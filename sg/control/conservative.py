@@ -4,10 +4,14 @@ Rules (paper §3.2, Table 7; docs/protocols.md, "Controller rules"):
 - act only when the fused max probability reaches the class threshold (0.7 by default);
 - at most one action per cooldown (5 s), except HALT, which is never delayed;
 - an approach never ends closer than 1.0 m, and never starts while stop is in force;
+- (beyond the paper) stop is in force for ``stop_memory_s`` after any reading that gave stop at least
+  ``stop_veto`` (0.25), confident or not: a stop the recognizer only half sees still keeps the robot
+  where it is (a person recorded without fingers raises a hand that it reads as stop 0.3-0.5 in the
+  onset, then as thumbs up at 0.85, which would walk up to them); only a confident stop HALTs;
 - idle and scratch_head engage only a person whose face is present, and (beyond the paper) only
   after ``engage_dwell_s`` (3.5 s) of continuous facing non-interaction (from the first confident
-  reading; every reading since has a face-gated top class, the last one confident, and none came
-  more than ``dwell_gap_s`` after the one before): a person who
+  reading; no reading since was a confident other class or a faint stop, the last one is a
+  confident face-gated class, and none came more than ``dwell_gap_s`` after the one before): a person who
   idles before gesturing (every live trial starts with a lead-in of up to 3 s, as people wait for
   their cue) is not walked up to before the gesture comes. ``policies/params/paper.json`` keeps
   the paper's rule (no dwell);
@@ -56,6 +60,7 @@ class ConservativeParams:
     engage_dwell_s: float = 3.5                 # face-gated classes act after this long of continuous confident, facing evidence; 0 = paper
     dwell_gap_s: float = 1.5                    # readings further apart than this (about 6 strides) are not continuous: the dwell restarts
     stop_memory_s: float = 3.0                  # no approach starts this long after any confident stop
+    stop_veto: float = 0.25                     # ... or after any reading that gave stop at least this probability; 1 = confident stops only
     visible_within_s: float = 0.5               # a person counts as in view if seen this recently
     proximity_halt_m: float = 0.9               # HALT base motion if anyone is measured closer than this
     halt_on_target_lost: bool = True            # HALT an approach whose person left the view
@@ -78,6 +83,7 @@ class ConservativeParams:
         _check_number("cooldown_s", self.cooldown_s, low=0.0)
         _check_number("approach_stop_distance_m", self.approach_stop_distance_m, low=SOCIAL_DISTANCE_M)
         _check_number("stop_memory_s", self.stop_memory_s, low=0.0)
+        _check_probability("stop_veto", self.stop_veto)
         _check_number("engage_dwell_s", self.engage_dwell_s, low=0.0)
         _check_number("dwell_gap_s", self.dwell_gap_s, low=0.0)
         _check_number("visible_within_s", self.visible_within_s, low=0.0)
@@ -262,13 +268,17 @@ class ConservativePolicy:
                 self._latest_confident[p.track_id] = label
                 if label == STOP:
                     self._last_stop_t = max(self._last_stop_t, now)
+            if STOP in pred.classes and reaches(float(mean[pred.classes.index(STOP)]), self.params.stop_veto):
+                self._last_stop_t = max(self._last_stop_t, now)   # a faint stop: no approach starts for a while
             # The engage dwell counts continuous non-interaction: it starts at a confident face-gated
-            # reading and ends at any reading whose top class is something else (confident or not),
-            # so an uncertain window of idling does not restart it, and a faint stop always does.
+            # reading and ends at a confident reading of another class or at a faint stop, so neither
+            # an uncertain window of idling nor the uncertain window where a scratch turns back into
+            # idling restarts it, and a stop the recognizer half sees always does.
+            faint_stop = STOP in pred.classes and reaches(float(mean[pred.classes.index(STOP)]), self.params.stop_veto)
             if label in self.params.face_gated_classes:
                 if reading.confident:
                     self._engage_since.setdefault(p.track_id, now)
-            else:
+            elif reading.confident or faint_stop or label == STOP:
                 self._engage_since.pop(p.track_id, None)
         for p in obs.people:
             if not p.face_present:

@@ -126,6 +126,37 @@ def test_a_stop_blocks_approaches_for_a_while_even_if_its_track_vanishes():
     assert _decide(policy, 3.1, "come", 0.95, tid=2).behavior == Behavior.APPROACH
 
 
+def _mixed(tid, t, probs: dict[str, float]):
+    """A person whose prediction gives these classes these probabilities (the rest share what is left)."""
+    rest = (1.0 - sum(probs.values())) / (len(ALL_CLASSES) - len(probs))
+    fused = np.float32([probs.get(c, rest) for c in ALL_CLASSES])
+    return _person(tid, Prediction(tid, ALL_CLASSES, fused, fused, fused, 0.1, (0.1, 0.0, 0.0), t))
+
+
+def test_a_faint_stop_blocks_approaches_for_the_stop_memory_but_never_halts():
+    """A finger-less stop: stop at 0.4 in the onset, then thumbs up at 0.85 with stop at 0.1."""
+    policy = ConservativePolicy(ConservativeParams(cooldown_s=0.0))
+    assert policy.decide(_obs(0.0, [_mixed(0, 0.0, {"stop": 0.4, "thumbs_up": 0.35})]), 0.0) is None
+    assert policy.decide(_obs(0.3, [_mixed(0, 0.3, {"thumbs_up": 0.85, "stop": 0.1})]), 0.3) is None
+    assert policy.decide(_obs(1.0, [_mixed(0, 1.0, {"come": 0.85, "stop": 0.1})]), 1.0) is None
+    # behaviours that move toward nobody still run
+    assert policy.decide(_obs(1.3, [_mixed(0, 1.3, {"wave": 0.85, "stop": 0.1})]), 1.3).behavior == Behavior.WAVE_BACK
+    # a faint stop again at 2.0 extends the block; once 3 s have passed without one, the approach may start
+    assert policy.decide(_obs(2.0, [_mixed(0, 2.0, {"stop": 0.3, "come": 0.4})]), 2.0) is None
+    assert policy.decide(_obs(4.9, [_mixed(0, 4.9, {"come": 0.85, "stop": 0.1})]), 4.9) is None
+    assert policy.decide(_obs(5.1, [_mixed(0, 5.1, {"come": 0.85, "stop": 0.1})]), 5.1).behavior == Behavior.APPROACH
+
+
+def test_below_the_stop_veto_and_with_the_papers_rule_approaches_run():
+    assert _decide(ConservativePolicy(), 0.0, "come", 0.5) is None
+    policy = ConservativePolicy()
+    assert policy.decide(_obs(0.0, [_mixed(0, 0.0, {"stop": 0.24, "come": 0.3})]), 0.0) is None
+    assert policy.decide(_obs(0.3, [_mixed(0, 0.3, {"come": 0.85})]), 0.3).behavior == Behavior.APPROACH
+    paper = ConservativePolicy(ConservativeParams.load(PARAMS_DIR / "paper.json"))
+    assert paper.decide(_obs(0.0, [_mixed(0, 0.0, {"stop": 0.6, "come": 0.3})]), 0.0) is None
+    assert paper.decide(_obs(0.3, [_mixed(0, 0.3, {"thumbs_up": 0.85})]), 0.3).behavior == Behavior.ACKNOWLEDGE
+
+
 def test_perceptions_confident_stop_label_is_honoured_too():
     policy = ConservativePolicy()
     target = _person(0, _pred(0, "come", 0.9, 1.0))
@@ -158,12 +189,29 @@ def test_idle_engages_only_after_the_dwell_of_continuous_facing_non_interaction(
 
 @pytest.mark.parametrize("interruption", ["face_lost", "other_gesture", "faint_stop"])
 def test_an_interrupted_idle_restarts_the_dwell(interruption):
-    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0))
+    # stop_veto off: here only the dwell is under test (a faint stop's own block is tested below)
+    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0, stop_veto=1.0, cooldown_s=0.0))
     assert _decide(policy, 0.0, "idle", 0.9) is None
-    label, p, face = {"face_lost": ("idle", 0.9, False), "other_gesture": ("phone_call", 0.6, True),
+    label, p, face = {"face_lost": ("idle", 0.9, False), "other_gesture": ("wave", 0.8, True),
                       "faint_stop": ("stop", 0.4, True)}[interruption]
-    assert _decide(policy, 0.6, label, p, face=face) is None
+    cmd = _decide(policy, 0.6, label, p, face=face)
+    assert (cmd.behavior == Behavior.WAVE_BACK) if interruption == "other_gesture" else cmd is None
     assert _decide(policy, 1.2, "idle", 0.9) is None       # 1.2 s after the first idle, but the run restarted
+    assert _decide(policy, 2.2, "idle", 0.9).behavior == Behavior.APPROACH
+
+
+def test_an_uncertain_window_of_another_class_keeps_the_dwell():
+    """The window where a scratch turns back into idling often reads as something else, unconfidently."""
+    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0))
+    assert _decide(policy, 0.0, "scratch_head", 0.9) is None
+    assert _decide(policy, 0.6, "phone_call", 0.4) is None
+    assert _decide(policy, 1.1, "idle", 0.9).behavior == Behavior.APPROACH
+    # a faint stop is not such a window: it restarts the dwell (and blocks approaches, stop_veto)
+    policy = ConservativePolicy(ConservativeParams(engage_dwell_s=1.0, stop_memory_s=0.0))
+    assert _decide(policy, 0.0, "scratch_head", 0.9) is None
+    assert policy.decide(_obs(0.6, [_mixed(0, 0.6, {"salute": 0.4, "stop": 0.3})]), 0.6) is None
+    assert _decide(policy, 1.1, "idle", 0.9) is None         # the dwell starts again here
+    assert _decide(policy, 1.7, "idle", 0.9) is None
     assert _decide(policy, 2.2, "idle", 0.9).behavior == Behavior.APPROACH
 
 
@@ -272,8 +320,11 @@ def test_defaults_are_the_papers_plus_the_engage_dwell():
     # ours: a live trial's idle lead-in lasts up to 3 s, so engaging waits longer than that
     assert p.engage_dwell_s == 3.5
     # the paper engages an idle, facing person at once: its parameter file says so
+    # ours: a faint stop (stop at 0.25 or more, even unconfident) blocks approaches for the stop memory
+    assert p.stop_veto == 0.25 and p.stop_memory_s == 3.0
     paper = ConservativeParams.load(PARAMS_DIR / "paper.json")
     assert paper.engage_dwell_s == 0.0 and paper.threshold == 0.7
+    assert paper.stop_veto == 1.0   # the paper blocks approaches after confident stops only
 
 
 def test_params_round_trip_through_json(tmp_path):
@@ -292,6 +343,7 @@ def test_params_round_trip_through_json(tmp_path):
     ('{"face_gated_classes": ["stop"]}', "face_gated_classes"),
     ('{"cooldown_s": "five"}', "cooldown_s"),
     ('{"smoothing_windows": 0}', "smoothing_windows"),
+    ('{"stop_veto": 1.2}', "stop_veto"),
     ('{"treshold": 0.7}', "unknown field"),
     ('{"format": "other/1"}', "format"),
     ('[1, 2]', "JSON object"),
