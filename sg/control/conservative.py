@@ -268,13 +268,13 @@ class ConservativePolicy:
                 self._latest_confident[p.track_id] = label
                 if label == STOP:
                     self._last_stop_t = max(self._last_stop_t, now)
-            if STOP in pred.classes and reaches(float(mean[pred.classes.index(STOP)]), self.params.stop_veto):
-                self._last_stop_t = max(self._last_stop_t, now)   # a faint stop: no approach starts for a while
+            faint_stop = STOP in pred.classes and reaches(float(mean[pred.classes.index(STOP)]), self.params.stop_veto)
+            if faint_stop:
+                self._last_stop_t = max(self._last_stop_t, now)   # no approach starts for a while
             # The engage dwell counts continuous non-interaction: it starts at a confident face-gated
             # reading and ends at a confident reading of another class or at a faint stop, so neither
             # an uncertain window of idling nor the uncertain window where a scratch turns back into
             # idling restarts it, and a stop the recognizer half sees always does.
-            faint_stop = STOP in pred.classes and reaches(float(mean[pred.classes.index(STOP)]), self.params.stop_veto)
             if label in self.params.face_gated_classes:
                 if reading.confident:
                     self._engage_since.setdefault(p.track_id, now)

@@ -11,7 +11,8 @@ other styles in what the camera sees: hand height, which joints move, one hand o
 - ``"held-out"``: every take of a styled gesture is performed in its held-out style;
 - ``"any"``: every take of a styled gesture is performed in a style drawn uniformly from all of the
   gesture's styles (from the take's seed), so a training set shows every style the generator draws,
-  not only those its few people happen to have (no lab person scratches the side of the head).
+  not only those its few people happen to have (of the lab pool only lab10, a validation person,
+  scratches the side of the head).
 
 ``idle`` and ``handshake`` have no discrete style and are performed naturally in every mode.
 """
