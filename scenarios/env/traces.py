@@ -501,7 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--takes", type=int, default=1, help="takes per gesture per participant")
     p.add_argument("--recordings", metavar="DIR", default=None,
                    help="one trial per sg-recording/1 file under DIR (subfolders included), as scenarios.greeter "
-                        "--recordings plays them, instead of the pool (e.g. a `sim.motion build --hands forearm` folder)")
+                        "--recordings plays them, instead of the pool (e.g. a `sim.motion build --hands forearm` folder); "
+                        "unset: the pool's trials")
     p.add_argument("--seed", type=int, default=0, help="trial seed (placement, sensor noise), as scenarios.greeter --seed")
     from sim.sensors import SENSING_MODES   # here, so that reading traces does not import the simulator
 
