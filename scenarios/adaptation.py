@@ -353,8 +353,7 @@ def format_table4(results: dict) -> str:
     c = results["counts"]
     lines += [
         "",
-        f"test set: {base['clips']} clips of the adapt pool ({results.get('test_role', 'held out')}), "
-        "clip = majority vote of its windows",
+        f"test set: {base['clips']} clips ({results.get('test_role', 'held out')}), clip = majority vote of its windows",
         f"mining: {c['sessions']} deployment sessions ({c['session_seconds']:g} s) -> {c['segments']} uncertain "
         "segments (u > 0.3)",
         f"labelling: {c['clips_proposed']} single-action clips proposed, {c['clips_kept']} kept after the "
