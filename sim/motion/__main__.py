@@ -13,16 +13,14 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 import zlib
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from sg.core.io import atomic_write_json, atomic_write_text
 from sim.motion.capture import HAND_SOURCES, fingerless, pick_hands
 from sim.motion.gestures import GESTURES, perform
 from sim.motion.participants import POOL_SIZES, make_pool
@@ -43,13 +41,6 @@ def _positive_int(value: str) -> int:
     if number < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return number
-
-
-def _write_json(path: Path, data: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as handle:
-        json.dump(data, handle, indent=2, sort_keys=True)
-    os.replace(tmp, path)
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -74,7 +65,7 @@ def _build(args: argparse.Namespace) -> int:
         "participants": [{"participant_id": p.participant_id, **p.as_meta()} for p in people],
         "recordings": files,
     }
-    _write_json(out / "manifest.json", manifest)
+    atomic_write_json(out / "manifest.json", manifest, sort_keys=True)
     print(f"wrote {len(files)} recordings of {len(people)} participants to {out}")
     return 0
 
@@ -98,10 +89,7 @@ def _separability(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text + "\n")
-        os.replace(tmp, out)
+        atomic_write_text(out, text + "\n")
     return 0
 
 
