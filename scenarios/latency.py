@@ -31,7 +31,9 @@ from sg.core.io import atomic_write_json, atomic_write_text
 from sg.core.machine import describe_machine
 from sg.core.types import Command
 from sg.runtime.backends import CheckpointMissing, load_recognizer
+from sim.scene import AVATAR_KINDS
 from sim.sensors import SENSING_MODES
+from sim.world import WorldConfig
 
 # Paper Table 3 (NVIDIA Jetson Thor, TensorRT FP16 for detection and pose), milliseconds.
 PAPER_TABLE3_MS = {"render": None, "detection": 5.0, "tracking": 1.0, "pose": 8.0, "recognition": 11.0, "controller": None}
@@ -99,9 +101,10 @@ class DecideOnly:
         self.policy.reset()
 
 
-def make_latency_loop(recognizer, sensing: str = "rendered", seed: int = 0) -> ClosedLoop:
+def make_latency_loop(recognizer, sensing: str = "rendered", seed: int = 0, avatar: str = "capsule") -> ClosedLoop:
     """The closed loop with a timed camera and a policy whose commands are dropped."""
-    closed = make_closed_loop(recognizer, sensing=sensing, world_seed=seed, camera_wrapper=TimedCamera)
+    closed = make_closed_loop(recognizer, sensing=sensing, world_seed=seed, camera_wrapper=TimedCamera,
+                              world_config=WorldConfig(avatar=avatar))
     closed.loop.policy = DecideOnly(closed.loop.policy)
     return closed
 
@@ -179,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=30, help="untimed frames first (allocations, first forward pass)")
     p.add_argument("--sensing", choices=SENSING_MODES, default="rendered",
                    help="rendered head camera, ground-truth keypoints, or MediaPipe Holistic on the pixels")
+    p.add_argument("--avatar", choices=AVATAR_KINDS, default="capsule",
+                   help="what the camera sees of people: capsules, or skinned MakeHuman people (pixel sensing needs "
+                        "them: docs/sensing.md)")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as the paper's Table 3), onnx (ONNX Runtime), auto")
@@ -205,7 +211,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads or auto_threads())
     try:
         recognizer = load_recognizer(args.checkpoint, args.backend)
-        loop = make_latency_loop(recognizer, args.sensing, args.seed)
+        loop = make_latency_loop(recognizer, args.sensing, args.seed, args.avatar)
     except (CheckpointMissing, ProtocolError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -237,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     latency_histograms(run.path / HISTOGRAMS_NAME, all_times, (*MODULES, "total_no_render", "total"),
                        {**MODULE_TITLES, "total_no_render": "Total without render", "total": "Total with render"},
-                       title=f"{args.sensing} sensing, {args.frames} frames per scene")
+                       title=f"{args.sensing} sensing, {args.avatar} people, {args.frames} frames per scene")
     atomic_write_text(run.report_path, "# Latency per frame (P3)\n\n```\n" + table + "```\n\n"
                       f"![Per-module latency per frame, one colour per people count]({HISTOGRAMS_NAME})\n")
     print(table)

@@ -57,3 +57,12 @@ def test_measure_times_every_module_of_the_loop_steps(scripted, monkeypatch):
     assert summary["recognition_classifying"]["max_windows"] == 1   # one person: one window per classification
     table = format_table3({1: summary}, "test machine")
     assert "Head-camera render" in table and "Total without render" in table
+
+
+def test_latency_loop_renders_the_avatar_it_is_given(scripted):
+    closed = make_latency_loop(scripted(lambda t, track: ("idle", 0.5)), sensing="ground-truth", avatar="mesh")
+    try:
+        assert closed.world.config.sensing == "ground-truth"
+        assert closed.world.model.nskin > 0          # the skinned people are in the scene the camera renders
+    finally:
+        closed.close()
