@@ -16,7 +16,9 @@ def _opencv_camera(config: BackendConfig, ctx: BuildContext) -> Camera:
     src = config.camera_source
     if src.isdigit():
         return OpenCVCamera(OpenCVCameraConfig(source=int(src), width=config.width, height=config.height, fps=config.fps))
-    return OpenCVCamera(OpenCVCameraConfig(source=src))
+    # A video that drives a real robot (not a dry run) plays at its own rate: the robot, its lease and its
+    # lidar live on the wall clock, and a replay faster than that would age every lidar scan on the video's.
+    return OpenCVCamera(OpenCVCameraConfig(source=src, realtime=config.robot != "g1-dry-run"))
 
 
 def _realsense_camera(config: BackendConfig, ctx: BuildContext) -> Camera:

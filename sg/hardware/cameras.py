@@ -48,6 +48,8 @@ class OpenCVCameraConfig:
     fps: float | None = None          # requested capture rate (live devices only)
     read_timeout_s: float = 1.0
     loop: bool = False                # video files: start again at the end instead of EOFError
+    realtime: bool = False            # video files: hand out each frame no earlier than its media time on the wall
+                                      # clock (a replay that drives a real robot, whose clock is the wall's)
 
     def __post_init__(self) -> None:
         if isinstance(self.source, bool) or not isinstance(self.source, (int, str)):
@@ -71,13 +73,16 @@ class OpenCVCamera:
     """Frames from ``cv2.VideoCapture``; live sources are read by a background thread (latest frame wins).
 
     A video file is read frame by frame in order, timestamped with its media time, so a
-    recorded session replays deterministically; ``read`` raises ``EOFError`` at its end.
+    recorded session replays deterministically; ``read`` raises ``EOFError`` at its end. With
+    ``realtime`` a frame is not returned before its media time has passed since the first frame
+    (a slower reader is not waited for: its frames keep their media times).
     """
 
     def __init__(self, config: OpenCVCameraConfig = OpenCVCameraConfig(), clock: Callable[[], float] = time.monotonic):
         self.config = config
         self._clock = clock
         self._index = 0
+        self._wall_origin: float | None = None   # realtime replay: wall time of media time 0
         if config.is_file and not Path(str(config.source)).is_file():
             raise CameraNotFoundError(f"video file {config.source!r} does not exist")
         self._cap = cv2.VideoCapture(config.source)
@@ -139,7 +144,14 @@ class OpenCVCamera:
             raise EOFError(f"video file {self.config.source!r} ended after {self._index} frames")
         fps = self._cap.get(cv2.CAP_PROP_FPS) or 30.0
         # media time, not CAP_PROP_POS_MSEC: that one is backend-dependent after a seek
-        return self._frame(bgr, self._index / fps)
+        t = self._index / fps
+        if self.config.realtime:
+            now = time.monotonic()
+            if self._wall_origin is None:
+                self._wall_origin = now - t
+            elif self._wall_origin + t > now:
+                time.sleep(self._wall_origin + t - now)
+        return self._frame(bgr, t)
 
     def _frame(self, bgr: np.ndarray, t: float) -> Frame:
         frame = Frame(rgb=np.ascontiguousarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)), t=float(t), index=self._index)

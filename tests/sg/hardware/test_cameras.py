@@ -53,6 +53,16 @@ def test_video_file_can_loop(video):
     assert frames[6].index == 6
 
 
+def test_realtime_replay_hands_out_frames_no_earlier_than_their_media_time(video):
+    # a replay driving a real robot: frame k leaves at or after k / fps on the wall clock, stamped with media time
+    with OpenCVCamera(OpenCVCameraConfig(source=str(video), realtime=True)) as cam:
+        t0 = time.monotonic()
+        out = [(cam.read(), time.monotonic() - t0) for _ in COLORS_RGB]
+    for frame, wall in out:
+        assert wall >= frame.t - 0.01
+    assert [f.t for f, _ in out] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+
+
 def test_stream_source_is_read_by_a_thread_and_times_out_when_it_stalls(video):
     # a URL goes the live-stream path: background grabbing, wall-clock stamps, read timeout
     cam = OpenCVCamera(OpenCVCameraConfig(source=f"file://{video}", read_timeout_s=0.3))
