@@ -4,7 +4,7 @@
     python -m sim.calibrate --validate assets/sensors/fitted_mediapipe.json --seed 1   # held-out placements, no refit
 
 1. Record pairs: lab-pool participants on mesh avatars (``WorldConfig(avatar="mesh")``) perform
-   wave, idle, stop and come at random distance (1.5-4 m), bearing, facing and light; each frame gives
+   every gesture at random distance (1.5-4 m), bearing, facing and light; each frame gives
    the projected true keypoints, the pixel sensor's estimate and confidence, and which parts it found.
 2. Fit per part (body, feet, face, hands; ``fit_pairs``), documented in docs/sensing.md ("Fitting
    the rendered sensor"):
@@ -16,6 +16,8 @@
      maximum likelihood; point_bias is each point's median offset in units of the scale (MediaPipe's joints sit
      elsewhere than COCO's); swapped hands are left out and counted in the hand swap rate;
    - temporal correlation: the AR(1) coefficient at 30 fps of the error's normal scores (a Gaussian copula);
+   - joint structure: the share of those scores that a part's points have in common in a frame (``shared``:
+     a hand or a face is misplaced as a whole more than point by point);
    - confidence: mean and spread per error bin (quantile bins of the error in pixels).
 3. Validate: the same placements through ``rendered`` with the fitted model (``PoseNoiseConfig.from_fit``);
    two-sample KS of the per-part 2-D error and detection rate against distance, into report.json,
@@ -39,9 +41,10 @@ from typing import Sequence
 import numpy as np
 
 from sg.core import skeleton as sk
+from sg.core.types import ALL_CLASSES
 from sim.sensors import DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, validate_fit
 
-GESTURES = ("wave", "idle", "stop", "come")
+GESTURES = ALL_CLASSES            # every gesture: a hand at the face (phone, scratch, salute) is missed more often
 DISTANCES = (1.5, 4.0)             # metres, drawn uniformly
 BEARING = 0.3                      # +- rad, inside the head camera's 55-degree view at 1.5 m
 FACING = 0.6                       # +- rad the person turns from the robot
@@ -236,6 +239,27 @@ def normal_scores(e: np.ndarray, d: np.ndarray, dof: float, c0: float, c1: float
     return ndtri(np.clip(stdtr(dof, e / s), 1e-12, 1 - 1e-12))
 
 
+def shared_fraction(scores: Sequence[tuple[np.ndarray, np.ndarray]], min_points: int = 5) -> float:
+    """The share of the normal scores' variance that a part's points have in common within a frame.
+
+    ``scores``: per detection row, (N, points, 2) normal scores and (N, points) validity. With n valid points of
+    correlation f, the frame mean m has E[m^2] = f + (1 - f) / n, so f = (E[m^2] - E[1/n]) / (1 - E[1/n]).
+    """
+    m2, inv = [], []
+    for z, ok in scores:
+        n = ok.sum(1)
+        keep = n >= min_points
+        if not np.any(keep):
+            continue
+        mean = np.where(ok[keep][..., None], z[keep], 0.0).sum(1) / n[keep][:, None]   # (frames, 2)
+        m2.append((mean ** 2).ravel())
+        inv.append(np.repeat(1.0 / n[keep], 2))
+    if not m2:
+        return 0.0
+    e_m2, e_inv = float(np.mean(np.concatenate(m2))), float(np.mean(np.concatenate(inv)))
+    return round(float(np.clip((e_m2 - e_inv) / (1.0 - e_inv), 0.0, 0.95)), 4)
+
+
 def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
     """The fit of recorded pairs as the fit file's ``parts`` and ``hands`` sections, plus per-part sample counts."""
     rng = np.random.default_rng(seed)
@@ -315,6 +339,8 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
             z0.append(z[:-1][both].ravel()), z1.append(z[1:][both].ravel())
         z0, z1 = np.concatenate(z0), np.concatenate(z1)
         ar1 = float(np.clip(np.corrcoef(z0, z1)[0, 1], -0.99, 0.99)) if len(z0) > 10 else 0.0
+        shared = shared_fraction([(normal_scores(e - s2 * bias[None], np.broadcast_to(dist[:, None, None], e.shape),
+                                                 dof, c0, c1), ok) for e, ok in z_all])
         # confidence per error bin (quantile edges)
         edges = np.unique(np.round(np.quantile(mags, np.arange(1, CONF_BINS) / CONF_BINS), 3))
         edges = edges[edges > 0]
@@ -322,7 +348,7 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
         mean = [float(confs[b == k].mean()) if np.any(b == k) else float(confs.mean()) for k in range(len(edges) + 1)]
         std = [float(confs[b == k].std()) if np.any(b == k) else 0.0 for k in range(len(edges) + 1)]
         parts[part] = {"detection": detection,
-                       "error": {"dof": dof, "scale_log": [c0, c1], "ar1": ar1,
+                       "error": {"dof": dof, "scale_log": [c0, c1], "ar1": ar1, "shared": shared,
                                  "point_bias": [[round(float(x), 4) for x in b] for b in bias],
                                  "distance_exponent_from": "body" if hold is not None else part,
                                  "median_px": float(np.median(mags))},
@@ -354,7 +380,8 @@ def fit_document(pairs: dict, command: str, seed: int = 0) -> dict:
            "model": ("detection: P(found | >= half the part in frame, and the body found) = rate interpolated over "
                      "distance_m, else out_of_frame; a two-state chain per 30-fps frame: P(found | missed before) = "
                      "recovery, its stationary rate the binned rate. error px: exp(c0 + c1 log(d / 2.5)) * (point_bias "
-                     "+ Student-t(dof) per axis), the t drawn from AR(1) ar1 normal scores (a Gaussian copula); "
+                     "+ Student-t(dof) per axis), the t drawn from AR(1) ar1 normal scores (a Gaussian copula) whose "
+                     "innovations the part's points share by the fraction shared; "
                      "occluded points x occluded_sigma_mult. confidence: mean + std * N(0,1) of the bin of |error| "
                      "(edges_px). hands.swap_rate: a found hand is reported on the other hand. d: head camera to "
                      "mid-hip, m."),

@@ -26,6 +26,7 @@ from scipy.special import ndtr, stdtrit
 from sg.core import skeleton as sk
 from sg.core.assets import ASSETS
 from sg.core.types import Detections, Frame, PersonPose, Track
+from sg.hardware.face import face_pose_from_keypoints
 from sim.avatar import KEYPOINT_TOLERANCE
 
 SENSING_MODES = ("rendered", "ground-truth", "pixels")  # pixels: MediaPipe on the RGB (sim.pixel_sensor)
@@ -60,6 +61,17 @@ REFERENCE_DISTANCE = 2.5   # metres: the fitted error scale is given here (scale
 DEFAULT_FIT_PATH = ASSETS / "sensors" / "fitted_mediapipe.json"
 # A frame's five detection rows (the two hands apart), each with its slice and the part whose fit it uses.
 _FIT_ROWS = ((sk.BODY, 0), (sk.FEET, 1), (sk.FACE, 2), (sk.LEFT_HAND, 3), (sk.RIGHT_HAND, 3))
+
+
+def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) -> np.ndarray:
+    """(133, 2) standard normal errors whose points share ``shared[r]`` of their variance within each row of _FIT_ROWS.
+
+    ``own`` is (133, 2) per point, ``common`` (rows, 2) per row; each point keeps a N(0, 1) marginal per axis.
+    """
+    out = own.copy()
+    for (sl, _), c, f in zip(_FIT_ROWS, common, shared):
+        out[sl] = math.sqrt(1.0 - f) * own[sl] + math.sqrt(f) * c
+    return out
 _PART_SIZES = {"body": 17, "feet": 6, "face": 68, "hands": 21}
 
 
@@ -75,6 +87,8 @@ class PartFit:
     dof: float                          # each axis of the error: Student-t with this many degrees of freedom ...
     scale_log: tuple[float, float]      # ... and scale exp(c0 + c1 log(d / REFERENCE_DISTANCE)) px
     ar1: float                          # lag-one correlation at 30 fps of the error's normal scores
+    shared: float                       # share of each axis' error (in normal scores) that the part's points
+                                        # have in common in a frame: a hand or face is misplaced as a whole
     point_bias: tuple[tuple[float, float], ...]   # per point of the part (a hand's 21 for both hands): its mean
                                                   # offset in units of the scale (MediaPipe's joints are not COCO's)
     conf_edges: tuple[float, ...]       # inner edges (px) of the error bins ...
@@ -158,6 +172,7 @@ def validate_fit(data, path: str = "<fit>") -> SensorFit:
             dof=_number(f"{where}.error", err, "dof", 0.5, 1000.0),
             scale_log=_numbers(f"{where}.error", err, "scale_log", 2, -20.0, 20.0),
             ar1=_number(f"{where}.error", err, "ar1", -0.999, 0.999),
+            shared=_number(f"{where}.error", err, "shared", 0.0, 0.99) if "shared" in err else 0.0,   # older fits: 0
             point_bias=_pairs(f"{where}.error", err, "point_bias", _PART_SIZES[name]),
             conf_edges=edges,
             conf_mean=_numbers(f"{where}.confidence", conf, "mean", k, 0.0, 1.0),
@@ -197,6 +212,11 @@ class PoseNoiseConfig:
     floor_px: float = 1.0
     distance_growth: float = 0.25
     part_sigma: tuple[float, float, float, float] = (1.0, 1.5, 0.7, 2.5)      # body, feet, face, hands
+    # Share of each part's per-axis error variance that its points have in common in a frame (the rest is each
+    # point's own). Measured on MediaPipe Holistic's estimates of mesh people (2,560 frames, all ten gestures,
+    # 1.5-4 m; docs/sensing.md): body 0.26, face 0.73, hands 0.58 and 0.75. The feet take the body's. Independent
+    # errors (all 0) would scatter a face's landmarks and a hand's fingers far more than an estimator does.
+    part_shared: tuple[float, float, float, float] = (0.26, 0.26, 0.73, 0.65)
     part_conf: tuple[float, float, float, float] = (0.92, 0.85, 0.88, 0.80)
     conf_jitter: float = 0.04
     small_person_px: float = 250.0    # confidence falls below this apparent height
@@ -205,11 +225,10 @@ class PoseNoiseConfig:
     occluded_sigma_mult: float = 3.0
     occluded_conf: tuple[float, float] = (0.05, 0.30)
     out_conf: tuple[float, float] = (0.0, 0.08)
-    face_angle_sigma: float = 0.05    # yaw/pitch noise (normalised units)
     depth_rel_sigma: float = 0.01     # D435-like depth error: 1 % of distance per metre
     crop_input_height: int = 256
     # None: the modelled noise above. A SensorFit (``from_fit``): keypoint detection, error and confidence are
-    # drawn from the fit to the pixel sensor instead; the face angles, depth and occlusion settings still apply.
+    # drawn from the fit to the pixel sensor instead; the depth and occlusion settings still apply.
     fit: SensorFit | None = None
 
     @classmethod
@@ -240,7 +259,8 @@ class PersonObservation:
     visible: np.ndarray     # (133,) bool: in frame and not occluded
     height_px: float        # apparent height of the person (body keypoints, unclipped)
     distance: float         # head camera to mid-hip, horizontal, metres (see observe_person)
-    face: np.ndarray        # (3,) yaw, pitch (normalised by 90 deg), 1.0 when the face is toward the camera
+    face: np.ndarray        # (3,) the head's true yaw, pitch (by 90 deg), 1.0 when toward the camera; the sensors
+                            # report yaw and pitch from the face landmarks and use only the toward flag
 
 
 def observe_person(world, i: int) -> PersonObservation:
@@ -435,17 +455,18 @@ class ProjectedPoseSensor:
         ob = world.observation(i)
         w, h = world.camera.intrinsics.width, world.camera.intrinsics.height
         box = _keypoint_box(ob).astype(np.float32) if xyxy is None else xyxy
+        # Yaw and pitch come from the 2-D face landmarks by the robot's own function (sg.hardware.face), as on the
+        # RTMW and pixel paths. The head's true angles are another quantity: a level head reads pitch -0.11 from the
+        # G1's camera, its landmarks +0.10, and a head bowed over a phone -0.50 against -0.35 (MediaPipe: -0.21).
         if self.mode == "ground-truth":
             kp = np.concatenate([ob.uv, ob.in_frame[:, None].astype(np.float64)], axis=1)
-            face = ob.face.copy()
-            face[2] *= float(ob.in_frame[sk.FACE].mean() > 0.5)
+            yaw, pitch, _ = face_pose_from_keypoints(kp)
+            face = np.array([yaw, pitch, ob.face[2] * float(ob.in_frame[sk.FACE].mean() > 0.5)])
             return PersonPose(track_id, kp.astype(np.float32), face.astype(np.float32), box, ob.distance)
         kp = self._noisy_keypoints(i, ob, w, h) if self.noise.fit is None else self._fitted_keypoints(i, ob, w, h)
         cfg = self.noise
-        face_conf = float(np.mean(kp[sk.FACE, 2])) * ob.face[2]
-        face = np.array([ob.face[0] + self.rng.normal(0, cfg.face_angle_sigma),
-                         ob.face[1] + self.rng.normal(0, cfg.face_angle_sigma), face_conf])
-        face[:2] = np.clip(face[:2], -1, 1)
+        yaw, pitch, _ = face_pose_from_keypoints(kp)
+        face = np.array([yaw, pitch, float(np.mean(kp[sk.FACE, 2])) * ob.face[2]])
         distance = ob.distance * (1 + self.rng.normal(0, cfg.depth_rel_sigma * ob.distance))
         return PersonPose(track_id, kp.astype(np.float32), face.astype(np.float32), box, float(distance))
 
@@ -472,7 +493,8 @@ class ProjectedPoseSensor:
         sigma = np.where(occluded, sigma * cfg.occluded_sigma_mult, sigma)
         conf = np.where(occluded, rng.uniform(*cfg.occluded_conf, sk.NUM_WHOLEBODY), conf)
         conf = np.where(ob.in_frame, conf, rng.uniform(*cfg.out_conf, sk.NUM_WHOLEBODY))
-        uv = ob.uv + rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2)) * sigma[:, None]
+        uv = ob.uv + _part_correlated(rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2)), rng.normal(0, 1, (len(_FIT_ROWS), 2)),
+                                      np.asarray(cfg.part_shared)[[p for _, p in _FIT_ROWS]]) * sigma[:, None]
         step = max(crop_px * 1.25 / cfg.crop_input_height / 2.0, 1e-3)  # SimCC bin in image pixels
         uv = np.round(uv / step) * step
         uv = np.clip(uv, 0, [w - 1, h - 1])
@@ -498,7 +520,8 @@ class ProjectedPoseSensor:
             own[r] = u[r] < q
         found = own if own[0] else np.zeros_like(own)   # Holistic finds hands and face only on a pose it found
         rho = np.array([fit.parts[part].ar1 for _, part in _FIT_ROWS])
-        eps = rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2))
+        eps = _part_correlated(rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2)), rng.normal(0, 1, (len(_FIT_ROWS), 2)),
+                               np.array([fit.parts[part].shared for _, part in _FIT_ROWS]))
         z = eps
         if state is not None:
             r_pt = np.empty(sk.NUM_WHOLEBODY)

@@ -13,7 +13,8 @@ from sg.core import skeleton as sk
 from sim.calibrate import FOUND_ROWS, fit_document, fit_pairs, main
 from sim.sensors import FIT_PARTS, PoseNoiseConfig, SensorError, load_fit
 
-TRUE = {"a": 1.0, "b": -1.5, "dof": 4.0, "scale_25": 3.0, "c1": -0.8, "ar1": 0.7, "swap": 0.05, "nose_bias": (2.0, -1.0)}
+TRUE = {"a": 1.0, "b": -1.5, "dof": 4.0, "scale_25": 3.0, "c1": -0.8, "ar1": 0.7, "swap": 0.05, "nose_bias": (2.0, -1.0),
+        "shared": 0.5}
 
 
 def _synthetic_pairs(clips: int = 60, frames: int = 30, seed: int = 0) -> dict:
@@ -29,6 +30,8 @@ def _synthetic_pairs(clips: int = 60, frames: int = 30, seed: int = 0) -> dict:
     truth[:, sk.RIGHT_HAND] = rng.uniform([180, 200], [220, 240], (21, 2))
     # errors: AR(1) normal scores within a clip, through the t quantile, scaled by distance
     z = rng.normal(size=(n, sk.NUM_WHOLEBODY, 2))
+    for sl in (sk.BODY, sk.FEET, sk.FACE, sk.LEFT_HAND, sk.RIGHT_HAND):   # each part's points share part of it
+        z[:, sl] = math.sqrt(1 - TRUE["shared"]) * z[:, sl] + math.sqrt(TRUE["shared"]) * rng.normal(size=(n, 1, 2))
     for k in range(1, frames):
         rows = frame == k
         z[rows] = TRUE["ar1"] * z[np.flatnonzero(rows) - 1] + math.sqrt(1 - TRUE["ar1"] ** 2) * z[rows]
@@ -61,6 +64,7 @@ def test_the_fit_recovers_known_parameters():
         assert math.exp(e["scale_log"][0]) == pytest.approx(TRUE["scale_25"], rel=0.05), part
         assert e["scale_log"][1] == pytest.approx(TRUE["c1"], abs=0.08), part
         assert e["ar1"] == pytest.approx(TRUE["ar1"], abs=0.05), part
+        assert e["shared"] == pytest.approx(TRUE["shared"], abs=0.06), part
     assert fit["parts"]["body"]["error"]["point_bias"][0] == pytest.approx(TRUE["nose_bias"], abs=0.25)
     assert np.abs(fit["parts"]["body"]["error"]["point_bias"][1:]).max() < 0.2
     det = fit["parts"]["hands"]["detection"]

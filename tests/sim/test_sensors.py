@@ -199,3 +199,38 @@ def test_a_person_close_enough_to_fill_the_view_is_detected_with_few_joints_in_i
         assert pixels >= w.detector.config.large_pixels and len(w.detector.detect(frame)) == 1
     finally:
         w.close()
+
+
+@pytest.mark.parametrize("sensing", ["rendered", "ground-truth"])
+def test_face_yaw_and_pitch_are_the_robots_function_of_the_reported_landmarks(sensing, standing_recording):
+    # the robot computes them from 2-D landmarks (sg.hardware.face); the simulated sensor reports the same quantity
+    from sg.hardware.face import face_pose_from_keypoints
+
+    w = World(WorldConfig(sensing=sensing), seed=3)
+    try:
+        w.reset([PersonSpec(standing_recording, 2.2, 0.1, facing=0.3)])
+        for _ in range(5):
+            w.step()
+            pose = w.pose_estimator.pose_of(0)
+            assert pose.face[:2] == pytest.approx(face_pose_from_keypoints(pose.keypoints)[:2], abs=1e-5)
+    finally:
+        w.close()
+
+
+def test_a_hand_is_misplaced_as_a_whole_more_than_finger_by_finger(standing_recording):
+    # PoseNoiseConfig.part_shared: the modelled error of a hand's points is mostly common to the hand
+    w = World(WorldConfig(), seed=4)
+    try:
+        w.reset([PersonSpec(standing_recording, 2.0, 0.0)])
+        common, own = [], []
+        for _ in range(60):
+            w.step()
+            ob, pose = w.observation(0), w.pose_estimator.pose_of(0)
+            e = (pose.keypoints[RIGHT_HAND, :2] - ob.uv[RIGHT_HAND])[ob.visible[RIGHT_HAND]]
+            if len(e) >= 10:
+                common.append(e.mean(0))
+                own.append(e - e.mean(0))
+        share = np.var(np.array(common)) / (np.var(np.array(common)) + np.var(np.concatenate(own)))
+        assert share > 0.4   # independent points (no shared part) would give about 1 / 21 here
+    finally:
+        w.close()
