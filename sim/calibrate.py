@@ -510,14 +510,15 @@ def _report_md(report: dict) -> str:
         cells = [f"{fmt(a)} / {fmt(b)}" for a, b in zip(det["pixels"][part], det["fitted"][part])]
         lines.append(f"| {part} | " + " | ".join(cells) + " |")
     lines += ["", "## Fitted parameters", "", "| part | found rate per bin | out of frame | loss hazard | recovery | dof | "
-              "scale at 2.5 m px | scale exponent | AR(1) |", "|---|---|---|---|---|---|---|---|---|"]
+              "scale at 2.5 m px | scale exponent | AR(1) | shared |", "|---|---|---|---|---|---|---|---|---|---|"]
     for part in FIT_PARTS:
         p = fit["parts"][part]
         dd, e = p["detection"], p["error"]
         rates = " ".join(f"{r:.2f}" for r in dd["rate"])
         lines.append(f"| {part} | {rates} | {dd['out_of_frame']:.2f} | {dd['loss_hazard']:.3f} | "
                      f"{dd['recovery']:.2f} | "
-                     f"{e['dof']:.1f} | {math.exp(e['scale_log'][0]):.2f} | {e['scale_log'][1]:.2f} | {e['ar1']:.2f} |"
+                     f"{e['dof']:.1f} | {math.exp(e['scale_log'][0]):.2f} | {e['scale_log'][1]:.2f} | {e['ar1']:.2f} | "
+                     f"{e.get('shared', 0.0):.2f} |"
                      + (" (body's)" if "borrowed_from" in e else ""))
     lines += ["", f"Hands: swap rate {fit['hands']['swap_rate']:.4f} per found hand-frame, lost rate (loss hazard) "
               f"{fit['hands']['lost_rate']:.4f}.", "",
