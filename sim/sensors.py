@@ -61,6 +61,7 @@ REFERENCE_DISTANCE = 2.5   # metres: the fitted error scale is given here (scale
 DEFAULT_FIT_PATH = ASSETS / "sensors" / "fitted_mediapipe.json"
 # A frame's five detection rows (the two hands apart), each with its slice and the part whose fit it uses.
 _FIT_ROWS = ((sk.BODY, 0), (sk.FEET, 1), (sk.FACE, 2), (sk.LEFT_HAND, 3), (sk.RIGHT_HAND, 3))
+_PART_SIZES = {"body": 17, "feet": 6, "face": 68, "hands": 21}
 
 
 def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) -> np.ndarray:
@@ -72,7 +73,6 @@ def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) ->
     for (sl, _), c, f in zip(_FIT_ROWS, common, shared):
         out[sl] = math.sqrt(1.0 - f) * own[sl] + math.sqrt(f) * c
     return out
-_PART_SIZES = {"body": 17, "feet": 6, "face": 68, "hands": 21}
 
 
 @dataclass(frozen=True)
@@ -198,7 +198,7 @@ def load_fit(path: str | Path = DEFAULT_FIT_PATH) -> SensorFit:
 class PoseNoiseConfig:
     """Keypoint noise model standing in for RTMW-l 256x192 (pixels; per-part factors are modelling choices).
 
-    Visible keypoints: Gaussian error with per-axis std = max(floor_px, body_rel_sigma * crop height
+    Visible keypoints: Gaussian error, partly common to a part's points (``part_shared``), with per-axis std = max(floor_px, body_rel_sigma * crop height
     in px * (1 + distance_growth * max(0, depth - 2 m))) * part factor * (1 + speed /
     blur_px_per_frame), the crop height being the person's apparent height capped at the image
     height. Measured medians of the 2-D error for a still person at 640x480: body 6.3 px at 2 m
@@ -457,7 +457,7 @@ class ProjectedPoseSensor:
         box = _keypoint_box(ob).astype(np.float32) if xyxy is None else xyxy
         # Yaw and pitch come from the 2-D face landmarks by the robot's own function (sg.hardware.face), as on the
         # RTMW and pixel paths. The head's true angles are another quantity: a level head reads pitch -0.11 from the
-        # G1's camera, its landmarks +0.10, and a head bowed over a phone -0.50 against -0.35 (MediaPipe: -0.21).
+        # G1's camera, its landmarks +0.10; a head bowed over a phone read -0.50 against -0.35 (MediaPipe: -0.21).
         if self.mode == "ground-truth":
             kp = np.concatenate([ob.uv, ob.in_frame[:, None].astype(np.float64)], axis=1)
             yaw, pitch, _ = face_pose_from_keypoints(kp)
