@@ -9,6 +9,8 @@ v1 whole AP 66.0; docs/hardware.md, "RTMW whole-body pose (ONNX)"). Its per-part
 ``PoseNoiseConfig``), sized to the crop resolution that model sees, not fitted to data. Optionally
 (``PoseNoiseConfig.from_fit``, ``WorldConfig(noise_model="fitted")``) detections, errors and confidences are drawn
 instead from a fit to the pixel sensor (MediaPipe Holistic) that ``sim.calibrate`` writes (``load_fit`` reads it).
+In every mode the face's yaw and pitch are computed from the reported face landmarks by the robot's own function
+(``sg.hardware.face``), and each part's errors are partly common to its points, as an estimator's are.
 """
 
 from __future__ import annotations
