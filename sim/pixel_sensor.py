@@ -225,7 +225,9 @@ def measure(distances: Sequence[float], participants: int = 4, gestures: Sequenc
 
     A facing person (bearing 0) from the lab pool performs each gesture; every frame is rendered
     and sensed. Error counts keypoints the estimator found (confidence > 0) that are in frame and
-    not occluded in truth. Hands count as found when their 21 points are.
+    not occluded in truth. Hands count as found when their 21 points are. ``rate`` is over all frames;
+    ``rate_visible`` only over the frames in which at least half of the part is in frame and unoccluded in
+    truth (at 1.5 m a raised hand often leaves the head camera's view, which no estimator can be blamed for).
     """
     from sim.motion.gestures import perform
     from sim.motion.participants import make_pool
@@ -239,6 +241,8 @@ def measure(distances: Sequence[float], participants: int = 4, gestures: Sequenc
     try:
         for d in distances:
             found = {p: 0 for p in PARTS}
+            shown = {p: 0 for p in PARTS}
+            found_shown = {p: 0 for p in PARTS}
             errors = {p: [] for p in PARTS}
             dist_err, n, render_s, mp_s0, calls0 = [], 0, 0.0, sensor.seconds, sensor.calls
             for person in pool:
@@ -262,6 +266,9 @@ def measure(distances: Sequence[float], participants: int = 4, gestures: Sequenc
                             else:
                                 ok = bool(got.all())
                             found[part] += ok
+                            if ob.visible[sl].mean() >= 0.5:
+                                shown[part] += 1
+                                found_shown[part] += ok
                             truth = ob.visible[sl] & got
                             if ok and truth.any():
                                 errors[part].extend(np.linalg.norm(kp[sl, :2][truth] - ob.uv[sl][truth], axis=1).tolist())
@@ -271,6 +278,8 @@ def measure(distances: Sequence[float], participants: int = 4, gestures: Sequenc
             out[f"{d:g}"] = {
                 "frames": n,
                 "rate": {p: round(found[p] / n, 3) for p in PARTS},
+                "rate_visible": {p: (round(found_shown[p] / shown[p], 3) if shown[p] else None) for p in PARTS},
+                "frames_visible": dict(shown),
                 "median_error_px": {p: (round(float(np.median(e)), 2) if e else None) for p, e in errors.items()},
                 "distance_error_m": {"median": round(float(np.median(dist_err)), 3) if dist_err else None,
                                      "median_abs": round(float(np.median(np.abs(dist_err))), 3) if dist_err else None},
@@ -287,11 +296,14 @@ def format_table(table: dict) -> str:
     def cell(v):
         return "    -" if v is None else f"{v:5.1f}"
 
-    lines = [f"{'dist':>5} {'body':>5} {'lhand':>5} {'rhand':>5} {'face':>5} | median error px: body lhand rhand  face "
-             f"| dist err m | MediaPipe ms | render ms"]
+    lines = [f"{'dist':>5} {'body':>5} {'lhand':>5} {'rhand':>5} {'face':>5} | visible: lhand rhand "
+             f"| median error px: body lhand rhand  face | dist err m | MediaPipe ms | render ms"]
+    vis = lambda v: "    -" if v is None else f"{v:5.2f}"  # noqa: E731
     for d, r in table.items():
         rate, e = r["rate"], r["median_error_px"]
+        rv = r.get("rate_visible", {})
         lines.append(f"{d:>5} {rate['body']:5.2f} {rate['left_hand']:5.2f} {rate['right_hand']:5.2f} {rate['face']:5.2f} | "
+                     f"         {vis(rv.get('left_hand'))} {vis(rv.get('right_hand'))} | "
                      f"                 {cell(e['body'])} {cell(e['left_hand'])} {cell(e['right_hand'])} {cell(e['face'])} | "
                      f"{r['distance_error_m']['median']!s:>10} | {r['mediapipe_ms']:12.1f} | {r['render_ms']:9.1f}")
     return "\n".join(lines)

@@ -147,3 +147,20 @@ def test_on_the_mesh_avatar_holistic_also_finds_the_face():
     assert (faces[:, 2] > 0.5).sum() >= 5                              # a face toward the camera, most frames
     assert np.all(np.abs(faces[faces[:, 2] > 0.5, 0]) < 0.3)           # facing the robot: small yaw
     assert np.median(errors) < 10.0, f"median face error {np.median(errors):.1f} px"
+
+
+def test_measure_reports_detection_over_the_frames_a_part_is_visible_in():
+    # a raised hand leaving the view at 1.5 m is not a miss: rate_visible counts only frames that show the part
+    pytest.importorskip("mediapipe", reason=NEEDS)
+    from sim.pixel_sensor import format_table, measure
+
+    table = measure([1.5], participants=1, gestures=("stop",), frames=6, avatar="mesh")
+    row = table["1.5"]
+    assert row["frames"] == 6
+    for part in ("body", "left_hand", "right_hand", "face"):
+        assert 0 <= row["frames_visible"][part] <= 6
+        rate = row["rate_visible"][part]
+        assert (rate is None) == (row["frames_visible"][part] == 0)
+        assert rate is None or 0.0 <= rate <= 1.0
+    assert row["frames_visible"]["body"] == 6 and row["rate_visible"]["body"] == 1.0   # a facing person, found
+    assert "visible: lhand rhand" in format_table(table)
