@@ -332,15 +332,15 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
         c0 = c0_res
         s2 = np.exp(c0 + c1 * np.log(np.maximum(dist, 0.1) / REFERENCE_DISTANCE))[:, None, None]
         # AR(1) of the residual's normal scores over consecutive frames, point by point
+        scores = [(normal_scores(e - s2 * bias[None], np.broadcast_to(dist[:, None, None], e.shape), dof, c0, c1), ok)
+                  for e, ok in z_all]
         z0, z1 = [], []
-        for e, ok in z_all:
-            z = normal_scores(e - s2 * bias[None], np.broadcast_to(dist[:, None, None], e.shape), dof, c0, c1)
+        for z, ok in scores:
             both = consecutive[:, None] & ok[1:] & ok[:-1]
             z0.append(z[:-1][both].ravel()), z1.append(z[1:][both].ravel())
         z0, z1 = np.concatenate(z0), np.concatenate(z1)
         ar1 = float(np.clip(np.corrcoef(z0, z1)[0, 1], -0.99, 0.99)) if len(z0) > 10 else 0.0
-        shared = shared_fraction([(normal_scores(e - s2 * bias[None], np.broadcast_to(dist[:, None, None], e.shape),
-                                                 dof, c0, c1), ok) for e, ok in z_all])
+        shared = shared_fraction(scores)
         # confidence per error bin (quantile edges)
         edges = np.unique(np.round(np.quantile(mags, np.arange(1, CONF_BINS) / CONF_BINS), 3))
         edges = edges[edges > 0]
