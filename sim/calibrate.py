@@ -11,7 +11,8 @@
    - detection: P(found | part in frame, d) per 0.5 m distance bin (for parts other than the body, among
      frames whose body was found), the rate when the part is out of frame, the per-frame loss hazard
      P(missed | found a frame before) and recovery P(found | missed a frame before); the sampler is a
-     two-state chain with the recovery and the binned rate as its stationary rate;
+     two-state chain with the recovery and the binned rate as its stationary rate; for hands, the rate is also
+     scaled per bin of the wrist's height on the torso (``sim.sensors.wrist_height``; ``HEIGHT_EDGES``);
    - 2-D error: scale(d) * (point_bias + each axis Student-t(dof)), scale(d) = exp(c0 + c1 log(d / 2.5 m)), by
      maximum likelihood; point_bias is each point's median offset in units of the scale (MediaPipe's joints sit
      elsewhere than COCO's); swapped hands are left out and counted in the hand swap rate;
@@ -42,7 +43,8 @@ import numpy as np
 
 from sg.core import skeleton as sk
 from sg.core.types import ALL_CLASSES
-from sim.sensors import DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, validate_fit
+from sim.sensors import (DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, validate_fit,
+                         wrist_height)
 
 GESTURES = ALL_CLASSES            # every gesture: a hand at the face (phone, scratch, salute) is missed more often
 DISTANCES = (1.5, 4.0)             # metres, drawn uniformly
@@ -52,6 +54,10 @@ LIGHTS = (0.6, 1.0, 1.4)           # WorldConfig.light_scale levels, one world e
 MAX_FIT_SAMPLES = 60_000           # error components per part fed to the t fit (a seeded subsample)
 CONF_BINS = 8
 DIST_BINS = (1.5, 2.0, 2.5, 3.0, 3.5, 4.01)   # metres: detection is fitted and reported per bin
+# Hands: detection is also fitted per bin of wrist_height (0 shoulder, 1 hip): raised, upper torso, in front of the
+# mid-torso (a phone held in both hands: Holistic misses such hands most), lower.
+HEIGHT_EDGES = (0.0, 0.5, 0.8)
+HEIGHT_PSEUDO_FRAMES = 5          # each bin is shrunk toward the overall rate by this many frames at it
 # Rows of ``found``: a frame's five parts, the two hands kept apart (the fit pools them as "hands").
 FOUND_ROWS = ("body", "feet", "face", "left_hand", "right_hand")
 _ROW_SLICES = {"body": sk.BODY, "feet": sk.FEET, "face": sk.FACE, "left_hand": sk.LEFT_HAND, "right_hand": sk.RIGHT_HAND}
@@ -208,6 +214,15 @@ def fit_binned_rate(d: np.ndarray, y: np.ndarray, edges: Sequence[float] = None)
     return [round(float(c), 3) for c in centres], rate
 
 
+def fit_height_factor(height: np.ndarray, y: np.ndarray, edges: Sequence[float] = HEIGHT_EDGES) -> list[float]:
+    """Found rate per wrist-height bin over the overall rate (each bin shrunk toward 1 by HEIGHT_PSEUDO_FRAMES)."""
+    y = np.asarray(y, np.float64)
+    overall = max(float(y.mean()), 1e-6) if len(y) else 1.0
+    b = np.searchsorted(np.asarray(edges, np.float64), np.asarray(height, np.float64), side="right")
+    return [round(float((y[b == k].sum() + HEIGHT_PSEUDO_FRAMES * overall) / (np.sum(b == k) + HEIGHT_PSEUDO_FRAMES)
+                        / overall), 4) for k in range(len(edges) + 1)]
+
+
 def fit_student_t(e: np.ndarray, d: np.ndarray, c1: float | None = None) -> tuple[float, float, float]:
     """(dof, c0, c1) of e ~ Student-t(dof, 0, exp(c0 + c1 log(d / 2.5 m))) by maximum likelihood (c1 held when given)."""
     from scipy.optimize import minimize
@@ -270,13 +285,15 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
     for part in FIT_PARTS:
         rows = _part_rows(pairs, part)
         # detection: parts other than the body only on frames whose body was found (Holistic needs the pose first)
-        d_in, y_in, y_out, lost, kept, back, missed = [], [], [], 0, 0, 0, 0
+        d_in, y_in, y_out, h_in, lost, kept, back, missed = [], [], [], [], 0, 0, 0, 0
         body = pairs["found"][:, 0]
         for row, sl in rows:
             in_view = pairs["in_frame"][:, sl].mean(1) >= 0.5
             cond = np.ones_like(body) if row == 0 else body
             y = pairs["found"][:, row]
             d_in.append(dist[in_view & cond]), y_in.append(y[in_view & cond]), y_out.append(y[~in_view & cond])
+            if part == "hands":
+                h_in.append(wrist_height(pairs["truth"], ("left", "right")[row - 3])[in_view & cond])
             prev = consecutive & (in_view & cond)[1:] & (in_view & cond)[:-1] & y[:-1]
             lost += int(np.sum(prev & ~y[1:]))
             kept += int(np.sum(prev))
@@ -290,6 +307,8 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
                      "loss_hazard": float(lost / kept) if kept else 0.0,
                      "recovery": float((back + 0.5) / (missed + 1)),
                      "frames_in_frame": int(len(y_in)), "frames_out_of_frame": int(len(y_out))}
+        if part == "hands":
+            detection.update(height_edges=list(HEIGHT_EDGES), height_factor=fit_height_factor(np.concatenate(h_in), y_in))
         # error: both axes of every valid point, a seeded subsample for the t fit
         comps, cd, mags, confs = [], [], [], []
         z_all = []
@@ -402,13 +421,28 @@ def detection_by_distance(pairs: dict) -> dict[str, list[float | None]]:
     return out
 
 
+def hand_detection_by_height(pairs: dict) -> list[float | None]:
+    """Fraction of in-frame hands found (on frames whose body was found) per ``HEIGHT_EDGES`` bin of the wrist height."""
+    hits = np.zeros(len(HEIGHT_EDGES) + 1)
+    seen = np.zeros(len(HEIGHT_EDGES) + 1)
+    for row, side in ((3, "left"), (4, "right")):
+        sl = _ROW_SLICES[FOUND_ROWS[row]]
+        ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
+        b = np.searchsorted(np.asarray(HEIGHT_EDGES), wrist_height(pairs["truth"], side)[ok], side="right")
+        np.add.at(hits, b, pairs["found"][ok, row])
+        np.add.at(seen, b, 1)
+    return [float(h / n) if n else None for h, n in zip(hits, seen)]
+
+
 def compare(pixels: dict, fitted: dict) -> dict:
     """KS of the per-part 2-D error magnitudes, medians, detection rates by distance and confidence by error, both sources."""
     from scipy.stats import ks_2samp
 
     out = {"ks": {}, "median_error_px": {}, "p90_error_px": {}, "points": {},
            "detection_by_distance": {"bins_m": list(DIST_BINS), "pixels": detection_by_distance(pixels),
-                                     "fitted": detection_by_distance(fitted)}}
+                                     "fitted": detection_by_distance(fitted)},
+           "hand_detection_by_height": {"edges": list(HEIGHT_EDGES), "pixels": hand_detection_by_height(pixels),
+                                        "fitted": hand_detection_by_height(fitted)}}
     for part in FIT_PARTS:
         a, _ = part_errors(pixels, part)
         b, _ = part_errors(fitted, part)
@@ -509,6 +543,13 @@ def _report_md(report: dict) -> str:
     for part in FIT_PARTS:
         cells = [f"{fmt(a)} / {fmt(b)}" for a, b in zip(det["pixels"][part], det["fitted"][part])]
         lines.append(f"| {part} | " + " | ".join(cells) + " |")
+    hd = c.get("hand_detection_by_height")
+    if hd:
+        e = hd["edges"]
+        names = [f"< {e[0]:g}"] + [f"{a:g}-{b:g}" for a, b in zip(e, e[1:])] + [f">= {e[-1]:g}"]
+        lines += ["", "## Hand detection by wrist height on the torso (0 shoulder, 1 hip; pixels / fitted)", "",
+                  "| " + " | ".join(names) + " |", "|" + "---|" * len(names),
+                  "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(hd["pixels"], hd["fitted"])) + " |"]
     lines += ["", "## Fitted parameters", "", "| part | found rate per bin | out of frame | loss hazard | recovery | dof | "
               "scale at 2.5 m px | scale exponent | AR(1) | shared |", "|---|---|---|---|---|---|---|---|---|---|"]
     for part in FIT_PARTS:

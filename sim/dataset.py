@@ -58,6 +58,7 @@ from sim.motion.capture import HAND_SOURCES  # noqa: E402
 from sim.motion.participants import POOL_SIZES  # noqa: E402
 from sim.motion.styles import HELD_OUT, STYLE_MODES  # noqa: E402
 from sim.sensors import NOISE_MODELS, SENSING_MODES, sensing_unavailable  # noqa: E402
+from sim.scene import AVATAR_KINDS  # noqa: E402
 
 # The clip id suffix of a gesture take's idle windows (its lead-in, tail and transitions).
 IDLE_CLIP_SUFFIX = "#idle"
@@ -85,6 +86,7 @@ class DatasetConfig:
     layout: str = "hri53"
     sensing: str = "rendered"
     noise_model: str = "modelled"                  # rendered sensing: sim.sensors.NOISE_MODELS (modelled or fitted)
+    avatar: str = "capsule"                        # sim.scene.AVATAR_KINDS; pixels sensing needs "mesh" people
     seg_downscale: int = 8                         # 80x60 segmentation: boxes only decide detection
     detect_every: int = 2                          # run the detector on every 2nd sensed frame (15 Hz)
 
@@ -127,12 +129,13 @@ def _world(variant: str, cfg: DatasetConfig):
     from sim.scene import PropSpec
     from sim.world import World, WorldConfig
 
-    key = (variant, cfg.sensing, cfg.noise_model, cfg.seg_downscale, cfg.light_jitter)
+    key = (variant, cfg.sensing, cfg.noise_model, cfg.avatar, cfg.seg_downscale, cfg.light_jitter)
     if key not in _WORLDS:
         props = tuple(PropSpec(kind, *_PARKED) for kind in _DATASET_PROPS)
         _WORLDS[key] = World(WorldConfig(variant=variant, props=props, sensing=cfg.sensing, robot_dynamics=False,
                                              max_people=1, seg_downscale=cfg.seg_downscale,
-                                             light_jitter=cfg.light_jitter, noise_model=cfg.noise_model))
+                                             light_jitter=cfg.light_jitter, noise_model=cfg.noise_model,
+                                             avatar=cfg.avatar))
     return _WORLDS[key]
 
 
@@ -389,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-model", default="modelled", choices=NOISE_MODELS,
                    help="rendered sensing: modelled (hand-set RTMW-like noise) or fitted (drawn from the fit to "
                         "MediaPipe on mesh people, python -m sim.calibrate)")
+    p.add_argument("--avatar", default="capsule", choices=AVATAR_KINDS,
+                   help="what the head camera draws of people: capsules, or skinned MakeHuman people (what "
+                        "--sensing pixels needs: a pose estimator does not take capsules for people, docs/sensing.md)")
     p.add_argument("--styles", default="natural", choices=STYLE_MODES,
                    help="natural: each person's own gesture styles; without-held-out: never a style of "
                         "sim.motion.styles.HELD_OUT (a training set); held-out: every styled gesture in its held-out "
@@ -434,7 +440,7 @@ def main(argv: list[str] | None = None) -> None:
     if "idle" not in classes:
         p.error("--classes must include idle: windows outside a gesture are labelled idle")
     cfg = DatasetConfig(sensing=args.sensing, layout=args.layout, idle_per_take=args.idle_per_take,
-                        noise_model=args.noise_model)
+                        noise_model=args.noise_model, avatar=args.avatar)
     if args.recordings is not None and (args.styles != "natural" or args.hands != "measured"):
         p.error("--styles and --hands change generated takes; recording files (--recordings) keep the motion they "
                 "hold")
@@ -448,7 +454,7 @@ def main(argv: list[str] | None = None) -> None:
         tasks = make_tasks(args.pool, classes, args.takes, args.seed, args.participants, styles=args.styles,
                            hands=args.hands)
     meta = dict(pool=args.pool, seed=args.seed, takes=args.takes, sensing=args.sensing, noise_model=args.noise_model,
-                command=" ".join(sys.argv))
+                avatar=args.avatar, command=" ".join(sys.argv))
     if args.styles != "natural":
         meta.update(styles=args.styles, held_out_styles=HELD_OUT)
     if args.hands != "measured":

@@ -64,6 +64,16 @@ DEFAULT_FIT_PATH = ASSETS / "sensors" / "fitted_mediapipe.json"
 # A frame's five detection rows (the two hands apart), each with its slice and the part whose fit it uses.
 _FIT_ROWS = ((sk.BODY, 0), (sk.FEET, 1), (sk.FACE, 2), (sk.LEFT_HAND, 3), (sk.RIGHT_HAND, 3))
 _PART_SIZES = {"body": 17, "feet": 6, "face": 68, "hands": 21}
+# Where a hand is held decides whether Holistic finds it: in front of the torso it is missed far more often.
+_ARM_POINTS = {"left": (sk.LEFT_WRIST, sk.LEFT_SHOULDER, sk.LEFT_HIP), "right": (sk.RIGHT_WRIST, sk.RIGHT_SHOULDER,
+                                                                                sk.RIGHT_HIP)}
+
+
+def wrist_height(uv: np.ndarray, side: str) -> np.ndarray:
+    """Image height of a wrist on its own side's torso, from (..., 133, 2) pixels: 0 at the shoulder, 1 at the hip."""
+    w, s, h = _ARM_POINTS[side]
+    span = uv[..., h, 1] - uv[..., s, 1]
+    return (uv[..., w, 1] - uv[..., s, 1]) / np.where(np.abs(span) < 1.0, 1.0, span)
 
 
 def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) -> np.ndarray:
@@ -86,6 +96,8 @@ class PartFit:
     detect_out_of_frame: float          # P(found) when less than half the part is in frame
     loss_hazard: float                  # P(missed | found one 30-fps frame before), as measured (reported)
     recovery: float                     # P(found | missed one 30-fps frame before): how long a miss lasts
+    height_edges: tuple[float, ...]     # hands: inner edges of wrist_height bins ... (empty: detection ignores the pose)
+    height_factor: tuple[float, ...]    # ... and the found rate in each bin over the part's overall rate
     dof: float                          # each axis of the error: Student-t with this many degrees of freedom ...
     scale_log: tuple[float, float]      # ... and scale exp(c0 + c1 log(d / REFERENCE_DISTANCE)) px
     ar1: float                          # lag-one correlation at 30 fps of the error's normal scores
@@ -97,9 +109,12 @@ class PartFit:
     conf_mean: tuple[float, ...]        # ... and the mean and spread of the confidence in each bin
     conf_std: tuple[float, ...]
 
-    def detect_p(self, d: float) -> float:
-        """Probability of finding the part in frame at distance d."""
-        return float(np.interp(d, self.detect_distance, self.detect_rate))
+    def detect_p(self, d: float, height: float | None = None) -> float:
+        """Probability of finding the part in frame at distance d (and, for a hand, with its wrist at ``height``)."""
+        p = float(np.interp(d, self.detect_distance, self.detect_rate))
+        if self.height_edges and height is not None and math.isfinite(height):
+            p *= self.height_factor[int(np.searchsorted(self.height_edges, height, side="right"))]
+        return min(p, 1.0)
 
     def scale(self, d: float) -> float:
         """Student-t scale of each axis of the error at distance d, pixels."""
@@ -144,6 +159,16 @@ def _pairs(where: str, obj, key: str, n: int) -> tuple[tuple[float, float], ...]
     return tuple(_numbers(where, {f"{key}[{k}]": xy}, f"{key}[{k}]", 2, -100.0, 100.0) for k, xy in enumerate(v))
 
 
+def _height_bins(where: str, det: dict) -> dict:
+    """The optional pose-dependent detection of a part (older fits have none: detection by distance only)."""
+    if "height_edges" not in det and "height_factor" not in det:
+        return {"height_edges": (), "height_factor": ()}
+    edges = _numbers(where, det, "height_edges", None, -100.0, 100.0)
+    if any(b <= a for a, b in zip(edges, edges[1:])):
+        raise SensorError(f"{where}: field 'height_edges' must increase, got {list(edges)}")
+    return {"height_edges": edges, "height_factor": _numbers(where, det, "height_factor", len(edges) + 1, 0.0, 100.0)}
+
+
 def validate_fit(data, path: str = "<fit>") -> SensorFit:
     """A parsed fit file -> ``SensorFit``; SensorError naming the file and the field otherwise."""
     if not isinstance(data, dict) or data.get("format") != FIT_FORMAT:
@@ -171,6 +196,7 @@ def validate_fit(data, path: str = "<fit>") -> SensorFit:
             detect_out_of_frame=_number(f"{where}.detection", det, "out_of_frame", 0.0, 1.0),
             loss_hazard=_number(f"{where}.detection", det, "loss_hazard", 0.0, 1.0),
             recovery=_number(f"{where}.detection", det, "recovery", 0.0, 1.0),
+            **_height_bins(f"{where}.detection", det),
             dof=_number(f"{where}.error", err, "dof", 0.5, 1000.0),
             scale_log=_numbers(f"{where}.error", err, "scale_log", 2, -20.0, 20.0),
             ar1=_number(f"{where}.error", err, "ar1", -0.999, 0.999),
@@ -513,7 +539,8 @@ class ProjectedPoseSensor:
         u = rng.random(len(_FIT_ROWS))
         for r, (sl, part) in enumerate(_FIT_ROWS):
             pf = fit.parts[part]
-            p = pf.detect_p(d) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
+            height = float(wrist_height(ob.uv, ("left", "right")[r - 3])) if r >= 3 else None
+            p = pf.detect_p(d, height) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
             if state is None or p <= 0.0 or p >= 1.0:
                 q = p
             else:   # a two-state Markov chain: misses end at the fitted recovery rate, found p of the time

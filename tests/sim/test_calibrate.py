@@ -81,6 +81,48 @@ def test_the_fit_recovers_known_parameters():
     assert counts["body"]["points"] == 60 * 30 * 17
 
 
+def test_the_fit_recovers_hand_detection_that_depends_on_where_the_hand_is_held():
+    from sim.calibrate import HEIGHT_EDGES
+    from sim.sensors import wrist_height
+
+    pairs = _synthetic_pairs(clips=40, frames=30, seed=2)
+    rng = np.random.default_rng(5)
+    n = len(pairs["distance"])
+    truth = pairs["truth"].astype(np.float64)
+    for side, (w, s, h) in (("left", (sk.LEFT_WRIST, sk.LEFT_SHOULDER, sk.LEFT_HIP)),
+                            ("right", (sk.RIGHT_WRIST, sk.RIGHT_SHOULDER, sk.RIGHT_HIP))):
+        truth[:, s, 1], truth[:, h, 1] = 150.0, 300.0
+        truth[:, w, 1] = 150.0 + 150.0 * rng.uniform(-0.5, 1.3, n)      # the wrist anywhere from above the shoulder
+    pairs["truth"] = truth.astype(np.float32)                            # to below the hip
+    for row, side in ((3, "left"), (4, "right")):
+        height = wrist_height(pairs["truth"], side)
+        p = np.where((height >= 0.5) & (height < 0.8), 0.3, 0.9)        # missed in front of the mid-torso
+        pairs["found"][:, row] = rng.random(n) < p
+    det = fit_pairs(pairs)[0]["parts"]["hands"]["detection"]
+    assert det["height_edges"] == list(HEIGHT_EDGES) == [0.0, 0.5, 0.8]
+    factor = np.array(det["height_factor"])
+    overall = np.mean(pairs["found"][:, 3:5])
+    np.testing.assert_allclose(factor * overall, [0.9, 0.9, 0.3, 0.9], atol=0.06)
+    assert "height_factor" not in fit_pairs(pairs)[0]["parts"]["body"]["detection"]   # the body: by distance only
+
+
+def test_the_fitted_sensor_misses_a_hand_where_the_fit_says_it_is_held(tmp_path, standing_recording):
+    # a person standing with the hands at the hips: wrist height about 1 on the torso
+    low_missed = _fit_file(tmp_path, "low.json", parts__hands__detection__height_edges=[0.0, 0.5, 0.8],
+                           parts__hands__detection__height_factor=[1.0, 1.0, 1.0, 0.0])
+    mid_missed = _fit_file(tmp_path, "mid.json", parts__hands__detection__height_edges=[0.0, 0.5, 0.8],
+                           parts__hands__detection__height_factor=[1.0, 1.0, 0.0, 1.0])
+    _, low = _body_errors(PoseNoiseConfig.from_fit(low_missed), standing_recording, frames=4)
+    _, mid = _body_errors(PoseNoiseConfig.from_fit(mid_missed), standing_recording, frames=4)
+    assert np.all(low == 0.0) and np.all(mid > 0.0)
+    older = _fit_file(tmp_path, "older.json", parts__hands__detection__height_edges=None,
+                      parts__hands__detection__height_factor=None)
+    assert load_fit(older).parts[3].height_edges == ()                 # fits made before: detection by distance only
+    bad = _fit_file(tmp_path, "bad_h.json", parts__hands__detection__height_factor=[1.0, 1.0])
+    with pytest.raises(SensorError, match=r"bad_h\.json: parts\.hands\.detection: field 'height_factor'"):
+        load_fit(bad)
+
+
 def _fit_file(tmp_path, name="fit.json", scale=2.0, rate=1.0, **edit):
     doc = fit_document(_synthetic_pairs(clips=8, frames=10), "tests")
     for part in FIT_PARTS:

@@ -164,3 +164,23 @@ def test_measure_reports_detection_over_the_frames_a_part_is_visible_in():
         assert rate is None or 0.0 <= rate <= 1.0
     assert row["frames_visible"]["body"] == 6 and row["rate_visible"]["body"] == 1.0   # a facing person, found
     assert "visible: lhand rhand" in format_table(table)
+
+
+def test_a_pixels_dataset_of_mesh_people_has_the_face_holistic_finds(tmp_path):
+    # sim.dataset --sensing pixels --avatar mesh: training windows from what a real estimator reports on people
+    pytest.importorskip("mediapipe", reason=NEEDS)
+    from sg.core.types import ORIGINAL_CLASSES
+    from sim.dataset import DatasetConfig, Task, build
+    from sim.motion.gestures import perform
+    from sim.motion.participants import make_pool
+    from sim.motion.recording import save_recording
+
+    rec = perform(make_pool("lab", 1)[0], "idle", 0)
+    path = str(save_recording(tmp_path / "idle.npz", rec))
+    ds = build([Task(-1, "", 0, 3, path=path)], ORIGINAL_CLASSES, DatasetConfig(sensing="pixels", avatar="mesh"),
+               workers=1, progress=False)
+    assert ds.meta["config"]["avatar"] == "mesh" and ds.meta["config"]["sensing"] == "pixels"
+    assert len(ds.label) >= 4 and {ds.classes[k] for k in ds.label} == {"idle"}
+    toward = ds.face[..., 2] > 0.5                                     # Holistic found a face turned to the robot
+    assert toward.mean() > 0.8, f"a face in {toward.mean():.0%} of frames"
+    assert (ds.body[..., 2] > 0.3).mean() > 0.8                        # and the body
