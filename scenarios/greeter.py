@@ -333,8 +333,8 @@ def add_protocol_args(p: argparse.ArgumentParser) -> None:
                         "needs the pixels extra)")
     p.add_argument("--avatar", choices=AVATAR_KINDS, default="capsule",
                    help="what the camera sees of people: capsules, or skinned MakeHuman people (docs/sensing.md)")
-    p.add_argument("--noise-model", choices=NOISE_MODELS, default="modelled",
-                   help="rendered sensing: the modelled noise, or the noise fitted to MediaPipe (sim.calibrate)")
+    p.add_argument("--noise-model", choices=NOISE_MODELS, default="fitted",
+                   help="rendered sensing: the noise fitted to MediaPipe (sim.calibrate), or the hand-set modelled noise")
     p.add_argument("--checkpoint", default=DEFAULT_CHECKPOINT, help="recognizer checkpoint (.safetensors with .json metadata)")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch",
                    help="recognizer inference: torch (PyTorch, as deployed in the paper), onnx (ONNX Runtime, faster "

@@ -80,8 +80,9 @@ class WorldConfig:
     walk_speed: float = 1.0              # m/s for PersonSpec.walk_in
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     noise: PoseNoiseConfig = field(default_factory=PoseNoiseConfig)
-    noise_model: str = "modelled"        # or "fitted": the rendered sensor draws detections, errors and confidences from
-                                         # the fit to the pixel sensor (assets/sensors/fitted_mediapipe.json, sim.calibrate)
+    noise_model: str = "fitted"          # the rendered sensor draws detections, errors and confidences from the fit to
+                                         # the pixel sensor (noise.fit, else assets/sensors/fitted_mediapipe.json; sim.calibrate),
+                                         # or "modelled": PoseNoiseConfig's hand-set figures
     link: SimLinkConfig = field(default_factory=SimLinkConfig)
     lidar: LidarConfig | None = field(default_factory=LidarConfig)  # None: a G1 without its head lidar (camera only)
     robot: G1RobotConfig = field(default_factory=G1RobotConfig)  # its camera geometry is the head camera's
@@ -217,7 +218,10 @@ class World:
                                                               seed=int(seeds[0].generate_state(1)[0]))
         else:
             self.detector = SegmentationDetector(self, config.detector, config.sensing, seed=int(seeds[0].generate_state(1)[0]))
-            noise = config.noise if config.noise_model == "modelled" else replace(config.noise, fit=load_fit())
+            if config.noise_model == "modelled":
+                noise = replace(config.noise, fit=None)
+            else:
+                noise = config.noise if config.noise.fit is not None else replace(config.noise, fit=load_fit())
             self.pose_estimator = ProjectedPoseSensor(self, noise, config.sensing,
                                                       seed=int(seeds[1].generate_state(1)[0]))
         self._rng = np.random.default_rng(seeds[2])

@@ -218,14 +218,20 @@ def test_the_fitted_rendered_sensor_follows_the_file(tmp_path, standing_recordin
     assert PoseNoiseConfig().fit is None and len(default)
 
 
-def test_world_noise_model_fitted_loads_the_shipped_fit_and_modelled_stays_the_default():
+def test_the_world_loads_the_shipped_fit_by_default_and_modelled_noise_on_request(tmp_path):
     from sim.sensors import DEFAULT_FIT_PATH
     from sim.world import World, WorldConfig, WorldError
 
-    assert WorldConfig().noise_model == "modelled"
+    assert WorldConfig().noise_model == "fitted"
     with pytest.raises(WorldError, match="noise_model"):
         WorldConfig(noise_model="learned")
     assert load_fit(DEFAULT_FIT_PATH).hand_swap_rate >= 0.0   # the shipped file validates
-    with World(WorldConfig(noise_model="fitted", robot_dynamics=False, lidar=None, max_people=1)) as world:
-        assert world.pose_estimator.noise.fit is not None
+    small = dict(robot_dynamics=False, lidar=None, max_people=1)
+    with World(WorldConfig(**small)) as world:
+        assert world.pose_estimator.noise.fit.path == str(DEFAULT_FIT_PATH)
         assert world.pose_estimator.noise.occluded_sigma_mult == PoseNoiseConfig().occluded_sigma_mult
+    own = PoseNoiseConfig.from_fit(_fit_file(tmp_path, "own.json"))
+    with World(WorldConfig(noise=own, **small)) as world:                      # a fit of one's own is kept
+        assert world.pose_estimator.noise.fit.path.endswith("own.json")
+    with World(WorldConfig(noise=own, noise_model="modelled", **small)) as world:   # modelled: no fit at all
+        assert world.pose_estimator.noise.fit is None

@@ -110,10 +110,11 @@ def test_cli_writes_a_loadable_file(recordings, tmp_path, capsys):
     paths, _, _ = recordings
     out = tmp_path / "ds.npz"
     main(["--recordings", str(tmp_path), "--out", str(out), "--classes", "original", "--workers", "1",
-          "--no-progress", "--sensing", "ground-truth"])
+          "--no-progress", "--sensing", "ground-truth", "--avatar", "mesh"])
     ds = WindowDataset.load(out)
     assert len(ds.label) == 8 + 2 + 14
     assert ds.meta["sensing"] == "ground-truth"
+    assert ds.meta["avatar"] == ds.meta["config"]["avatar"] == "mesh"     # the world drew mesh people
     assert "wrote" in capsys.readouterr().out
 
 

@@ -17,7 +17,8 @@ RIGHT_HAND = slice(sk.RIGHT_HAND_OFFSET, sk.RIGHT_HAND_OFFSET + 21)
 
 @pytest.fixture(scope="module")
 def world():
-    w = World(WorldConfig(props=(PropSpec("screen", -30.0, 0.0),)), seed=1)
+    # the hand-set (modelled) noise these tests describe; the fitted default is tested in test_calibrate.py
+    w = World(WorldConfig(props=(PropSpec("screen", -30.0, 0.0),), noise_model="modelled"), seed=1)
     yield w
     w.close()
 
@@ -219,7 +220,7 @@ def test_face_yaw_and_pitch_are_the_robots_function_of_the_reported_landmarks(se
 
 def test_a_hand_is_misplaced_as_a_whole_more_than_finger_by_finger(standing_recording):
     # PoseNoiseConfig.part_shared: the modelled error of a hand's points is mostly common to the hand
-    w = World(WorldConfig(), seed=4)
+    w = World(WorldConfig(noise_model="modelled"), seed=4)
     try:
         w.reset([PersonSpec(standing_recording, 2.0, 0.0)])
         common, own = [], []
