@@ -22,7 +22,7 @@ from typing import Collection, Sequence
 
 
 from scenarios.metrics import TrialRecord, score_trial
-from scenarios.report import RunFolder, format_table5
+from scenarios.report import RunFolder, fidelity_line, format_table5
 from scenarios.scenario_file import Scenario, explicit_options, load_scenario, shipped_scenarios
 from scenarios.trial import (ClosedLoop, ProtocolError, TrialConfig, TrialSpec, check_sensing, gesture_onset, lead_in,
                              make_closed_loop, stroke_span, trial_seed, with_conditions)
@@ -435,6 +435,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(format_table5(summary))
     resolved = json.loads((run.path / "config.json").read_text())
+    print(fidelity_line(resolved))
     print(f"wall time: {resolved['wall_time_s']:.1f} s for {summary['trials']} trials with {config.workers} worker(s) "
           f"on {resolved['machine']}")
     if config.scenario:

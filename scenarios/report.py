@@ -22,6 +22,9 @@ from typing import Sequence
 import numpy as np
 
 from scenarios.metrics import TrialRecord, expected_behavior, summarize
+from sg.core.assets import ASSETS
+
+FIDELITY_PATH = ASSETS / "sensors" / "fidelity.json"   # Table 5 per sensing mode, measured on the shipped model
 from scenarios.plots import confusion_matrix, histogram, markdown_figures, success_vs_paper
 from sg.core.io import atomic_write_json, atomic_write_text, new_run_folder
 from sg.core.types import ALL_CLASSES, Behavior
@@ -132,6 +135,31 @@ def format_table5(summary: dict, markdown: bool = False) -> str:
             + _plain_table(["Metric", "ours", "paper"], extras) + "\n")
 
 
+def fidelity_line(config: dict, path: Path = FIDELITY_PATH) -> str:
+    """One line: the harness's measured fidelity gap (default rendered sensing vs pixels) and whether it applies here."""
+    import json
+
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        score, default, ref = doc["behaviour_success"], doc["default"], doc["reference"]
+        gap = 100.0 * (float(score[default]) - float(score[ref]))
+        version = str(doc["model_version"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return f"Harness fidelity: unknown ({path}: unreadable or missing field: {exc})."
+    line = (f"Harness fidelity: on the main job's 150 trials, {default} sensing scored {100 * float(score[default]):.1f}% "
+            f"and {ref} (a real pose estimator on the rendered frames) {100 * float(score[ref]):.1f}%, a gap of "
+            f"{gap:+.1f} points (model {version}, measured {doc.get('measured', '?')}); verdicts in rendered sensing "
+            f"carry it.")
+    if config.get("model_version") not in (None, version):
+        line += f" This run used model {config['model_version']}, for which it was not measured."
+    if config.get("sensing") in ("pixels", "ground-truth"):
+        line += f" This run's sensing is {config['sensing']}."
+    elif (config.get("world") or {}).get("noise_model") == "modelled" and "rendered-modelled" in score:
+        line += (f" This run's noise is the modelled one: {100 * float(score['rendered-modelled']):.1f}% there, "
+                 f"{100.0 * (float(score['rendered-modelled']) - float(score[ref])):+.1f} points from {ref}.")
+    return line
+
+
 def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop protocol (P5)",
                     figures: Sequence[tuple[str, str]] = ()) -> str:
     """The run's human-readable report; ``figures`` ((file name, caption), in the run folder) are embedded."""
@@ -151,6 +179,8 @@ def report_markdown(summary: dict, config: dict, title: str = "Live closed-loop 
         "reference (Unitree G1, five people); ours is measured in simulation.",
         "",
         format_table5(summary, markdown=True),
+        fidelity_line(config),
+        "",
     ]
     if "wall_time_s" in config:
         lines += [f"Wall time: {config['wall_time_s']:.1f} s with {config.get('workers', 1)} worker(s) on "

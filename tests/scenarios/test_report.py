@@ -90,3 +90,20 @@ def test_same_trials_give_the_same_figures_and_a_broken_figure_keeps_the_report(
         c.finish(records, {"seed": 3})
     text = c.report_path.read_text()
     assert "| wave | Wave back | 1/1 |" in text and "no figure today" in text and "](" not in text
+
+
+def test_every_report_carries_the_measured_fidelity_gap_and_says_when_it_does_not_apply(tmp_path):
+    from scenarios.report import FIDELITY_PATH, fidelity_line
+
+    doc = json.loads(FIDELITY_PATH.read_text())
+    score = doc["behaviour_success"]
+    gap = 100 * (score[doc["default"]] - score[doc["reference"]])
+    mine = {"model_version": doc["model_version"], "sensing": "rendered", "world": {"noise_model": "fitted"}}
+    line = fidelity_line(mine)
+    assert f"{gap:+.1f} points" in line and doc["model_version"] in line and "not measured" not in line
+    assert "not measured" in fidelity_line(dict(mine, model_version="0123456789ab"))
+    assert "sensing is pixels" in fidelity_line(dict(mine, sensing="pixels"))
+    assert "modelled one" in fidelity_line(dict(mine, world={"noise_model": "modelled"}))
+    broken = tmp_path / "fidelity.json"
+    broken.write_text(json.dumps({"format": "sg-fidelity/1", "behaviour_success": {}}))
+    assert "unknown" in fidelity_line(mine, broken) and "fidelity.json" in fidelity_line(mine, broken)
