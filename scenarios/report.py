@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import warnings
 from datetime import datetime
@@ -137,8 +138,6 @@ def format_table5(summary: dict, markdown: bool = False) -> str:
 
 def fidelity_line(config: dict, path: Path = FIDELITY_PATH) -> str:
     """One line: the harness's measured fidelity gap (default rendered sensing vs pixels) and whether it applies here."""
-    import json
-
     try:
         doc = json.loads(Path(path).read_text(encoding="utf-8"))
         score, default, ref = doc["behaviour_success"], doc["default"], doc["reference"]
@@ -146,7 +145,7 @@ def fidelity_line(config: dict, path: Path = FIDELITY_PATH) -> str:
         version = str(doc["model_version"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return f"Harness fidelity: unknown ({path}: unreadable or missing field: {exc})."
-    line = (f"Harness fidelity: on the main job's 150 trials, {default} sensing scored {100 * float(score[default]):.1f}% "
+    line = (f"Harness fidelity: on the main job's {doc.get('trials', '?')} trials, {default} sensing scored {100 * float(score[default]):.1f}% "
             f"and {ref} (a real pose estimator on the rendered frames) {100 * float(score[ref]):.1f}%, a gap of "
             f"{gap:+.1f} points (model {version}, measured {doc.get('measured', '?')}); verdicts in rendered sensing "
             f"carry it.")
