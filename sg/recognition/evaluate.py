@@ -50,9 +50,11 @@ COLUMNS: dict[str, tuple[str | None, float | None]] = {
     "r30": ("random", 0.3),
     "r40": ("random", 0.4),
     "r60": ("random", 0.6),
+    "lost_hand": ("lost_hand", None),      # not in the paper: one hand lost frame by frame, as estimators do
 }
 COLUMN_TITLES = {"clean": "Clean", "hand": "Hand", "arm": "Arm", "temporal_hand": "Temporal-Hand",
-                 "r10": "R10", "r20": "R20", "r30": "R30", "r40": "R40", "r60": "R60"}
+                 "r10": "R10", "r20": "R20", "r30": "R30", "r40": "R40", "r60": "R60",
+                 "lost_hand": "Lost-Hand"}
 MODE_TITLES = {"standard": "Standard", "occlusion_aug": "Occlusion Aug.", "occlusion_consistency": "Occlusion Consistency"}
 
 

@@ -14,6 +14,10 @@ N(0, ``noise_std``) in normalised units (the window centre is the origin).
   arm            one side's elbow and wrist plus that hand, all frames
   temporal_hand  both hands over a contiguous span of frames
   random         a fraction of all body and hand joints, each for the whole window
+  lost_hand      one hand (either side) lost in a random share of frames while its arm stays seen:
+                 what a real whole-body estimator does (MediaPipe Holistic on the rendered people
+                 finds an idle hand in 0.58 of the frames it finds the body, docs/sensing.md), and
+                 not one of the paper's modes, so it is off by default
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ import torch
 
 from sg.core.skeleton import LEFT_ELBOW, LEFT_WRIST, RIGHT_ELBOW, RIGHT_WRIST, BodyHandLayout
 
-MODES = ("hand", "arm", "temporal_hand", "random")
+MODES = ("hand", "arm", "temporal_hand", "random", "lost_hand")
+PAPER_MODES = MODES[:4]                        # the paper's four (section 3.3); the training default
 
 
 @dataclass(frozen=True)
@@ -36,9 +41,10 @@ class OcclusionConfig:
     max_shift: int = 2                         # frames
     conf_noise_std: float = 0.02               # normalised units, times (1 - confidence)
     noise_std: float = 0.5                     # coordinates of masked joints ~ N(0, noise_std)
-    modes: tuple[str, ...] = MODES             # corruption modes sampled uniformly per window
+    modes: tuple[str, ...] = PAPER_MODES       # corruption modes sampled uniformly per window
     random_ratio: tuple[float, float] = (0.1, 0.6)   # training range of the random-masking ratio
     temporal_span: tuple[float, float] = (0.25, 0.75)  # fraction of T hidden by temporal_hand
+    lost_share: tuple[float, float] = (0.3, 1.0)       # per-window probability that lost_hand drops a frame
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.modes) - set(MODES))
@@ -99,7 +105,8 @@ def _arm_joints(layout: BodyHandLayout) -> tuple[list[int], list[int]]:
 
 
 def occlusion_masks(mode: torch.Tensor, n: int, t: int, layout: BodyHandLayout, gen: torch.Generator,
-                    ratio: torch.Tensor, span: tuple[float, float], device) -> tuple[torch.Tensor, torch.Tensor]:
+                    ratio: torch.Tensor, span: tuple[float, float], device,
+                    lost_share: tuple[float, float] = OcclusionConfig.lost_share) -> tuple[torch.Tensor, torch.Tensor]:
     """Boolean masks body (N,T,Jb) and hands (N,T,42) for per-window mode codes (index into MODES)."""
     jb, jh = layout.body.num_joints, layout.hands.num_joints
     half = jh // 2
@@ -109,6 +116,7 @@ def occlusion_masks(mode: torch.Tensor, n: int, t: int, layout: BodyHandLayout, 
     is_arm = mode == MODES.index("arm")
     is_temp = mode == MODES.index("temporal_hand")
     is_rand = mode == MODES.index("random")
+    is_lost = mode == MODES.index("lost_hand")
     # hand: everything in the hand stream
     hand_m |= is_hand[:, None, None]
     # arm: one side (left with probability 0.5)
@@ -133,6 +141,17 @@ def occlusion_masks(mode: torch.Tensor, n: int, t: int, layout: BodyHandLayout, 
     rh = torch.rand(n, jh, generator=gen, device=device) < ratio[:, None]
     body_m |= (is_rand[:, None] & rb)[:, None, :]
     hand_m |= (is_rand[:, None] & rh)[:, None, :]
+    # lost_hand: a side drawn apart from arm's, its hand dropped frame by frame at a per-window rate;
+    # drawn only when used, so that the paper's modes keep the random stream they always had
+    if not bool(is_lost.any()):
+        return body_m, hand_m
+    lost_left = torch.rand(n, generator=gen, device=device) < 0.5
+    lost_side = torch.zeros(n, jh, dtype=torch.bool, device=device)
+    lost_side[:, :half] = lost_left[:, None]
+    lost_side[:, half:] = ~lost_left[:, None]
+    share = _uniform(n, *lost_share, gen, device)
+    dropped = torch.rand(n, t, generator=gen, device=device) < share[:, None]          # (N, T)
+    hand_m |= (is_lost[:, None] & dropped)[:, :, None] & lost_side[:, None, :]
     return body_m, hand_m
 
 
@@ -166,5 +185,5 @@ def corrupt(body: torch.Tensor, hands: torch.Tensor, layout: BodyHandLayout, gen
         if not 0.0 <= ratio <= 1.0:
             raise ValueError(f"corrupt: ratio must lie in [0, 1], got {ratio}")
         r = torch.full((n,), float(ratio), device=dev)
-    body_m, hand_m = occlusion_masks(codes, n, t, layout, gen, r, config.temporal_span, dev)
+    body_m, hand_m = occlusion_masks(codes, n, t, layout, gen, r, config.temporal_span, dev, config.lost_share)
     return apply_masks(body, body_m, gen, config.noise_std), apply_masks(hands, hand_m, gen, config.noise_std)

@@ -42,7 +42,8 @@ from sg.recognition.checkpoint import CheckpointError, load_checkpoint, load_mod
 from sg.recognition.features import FeatureConfig, as_tensor, derive_channels, normalize
 from sg.recognition.losses import TRAINING_MODES, LossConfig, total_loss
 from sg.recognition.model import DualStreamGCN, ModelConfig
-from sg.recognition.occlusion import OcclusionConfig, corrupt, weak_augment
+from sg.recognition.occlusion import MODES as OCCLUSION_MODES
+from sg.recognition.occlusion import PAPER_MODES, OcclusionConfig, corrupt, weak_augment
 from sg.recognition.windows import WindowDataset, WindowDatasetError
 
 FINAL_NAME = "model.safetensors"
@@ -410,6 +411,13 @@ def _parse_classes(value: str, dataset: WindowDataset) -> tuple[str, ...] | None
     return tuple(c.strip() for c in value.split(",") if c.strip())
 
 
+def _occlusion_config(modes: list[str]) -> OcclusionConfig:
+    try:
+        return OcclusionConfig(modes=tuple(modes))
+    except ValueError as exc:
+        raise TrainConfigError(f"--occlusion-modes: {exc}") from exc
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``python -m sg.recognition.train`` argument parser."""
     d = TrainConfig()
@@ -423,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-subjects", default="", help="comma-separated subjects of --data held out for validation")
     p.add_argument("--mode", choices=TRAINING_MODES, default=d.mode,
                    help="standard (clean only), occlusion_aug (+0.5 corrupted view), occlusion_consistency (+KL term)")
+    p.add_argument("--occlusion-modes", nargs="+", action=NameList, default=list(PAPER_MODES), metavar="MODE",
+                   help=f"corruption modes of the occluded view, drawn uniformly per window, from "
+                        f"{', '.join(OCCLUSION_MODES)} (sg.recognition.occlusion); default: the paper's four")
     p.add_argument("--classes", nargs="+", action=NameList, default=[], metavar="NAME",
                    help="classes to train, space- or comma-separated, or a count N for the first N of the dataset's "
                         "classes; unset: all of them")
@@ -476,7 +487,8 @@ def main(argv: list[str] | None = None) -> int:
                              seed=args.seed, freeze_backbone_epochs=args.freeze_backbone_epochs,
                              precision=args.precision, device=args.device, threads=args.threads,
                              classes=_parse_classes(",".join(args.classes), dataset), model=model_cfg,
-                             loss=LossConfig(cons_warmup_epochs=args.cons_warmup_epochs))
+                             loss=LossConfig(cons_warmup_epochs=args.cons_warmup_epochs),
+                             occlusion=_occlusion_config(args.occlusion_modes))
         path = train(dataset, config, args.out, val=val, init_from=args.init_from, resume=not args.no_resume,
                      progress=not args.quiet,
                      extra_metadata={"dataset_path": " ".join(args.data),

@@ -5,7 +5,7 @@ import torch
 
 from sg.core.skeleton import HRI_LAYOUT
 from sg.recognition.features import normalize
-from sg.recognition.occlusion import MODES, OcclusionConfig, corrupt, flip_windows, weak_augment
+from sg.recognition.occlusion import MODES, PAPER_MODES, OcclusionConfig, corrupt, flip_windows, weak_augment
 
 
 def _normalised(n=8, t=16, seed=0):
@@ -63,6 +63,29 @@ def test_temporal_hand_is_one_contiguous_span():
     assert torch.equal(cb, b)
 
 
+def test_a_lost_hand_drops_one_hand_in_some_frames_and_keeps_its_arm():
+    b, h, _ = _normalised(n=256)
+    cfg = OcclusionConfig(lost_share=(0.3, 1.0))
+    cb, ch = corrupt(b, h, HRI_LAYOUT, torch.Generator().manual_seed(2), cfg, mode="lost_hand")
+    assert torch.equal(cb, b)                                                 # wrists and elbows stay seen
+    left = (ch[:, :, :21, 2] == 0).all(-1)                                    # (N, T) frames the left hand is lost
+    right = (ch[:, :, 21:, 2] == 0).all(-1)
+    assert not torch.any(left & right)                                        # never both hands at once
+    on_left = left.any(1)                                                     # (N,) side that loses its hand
+    lost = torch.where(on_left[:, None], left, right)
+    m = on_left[:, None, None, None]
+    lost_hand, other_hand = torch.where(m, ch[:, :, :21], ch[:, :, 21:]), torch.where(m, ch[:, :, 21:], ch[:, :, :21])
+    assert torch.equal(other_hand, torch.where(m, h[:, :, 21:], h[:, :, :21]))  # the other hand is untouched
+    assert torch.equal(lost_hand[~lost], torch.where(m, h[:, :, :21], h[:, :, 21:])[~lost])  # seen frames kept
+    share = lost.float().mean(1)
+    assert float(share.max()) == 1.0 and 0.6 < float(share.mean()) < 0.7      # U(0.3, 1) of the frames
+    assert 0.4 < float(on_left.float().mean()) < 0.6                          # either side
+    _, whole = corrupt(b, h, HRI_LAYOUT, torch.Generator().manual_seed(2), OcclusionConfig(lost_share=(1.0, 1.0)),
+                       mode="lost_hand")
+    gone = (whole[..., 2] == 0)
+    assert torch.all(gone[:, :, :21].all(-1).all(-1) ^ gone[:, :, 21:].all(-1).all(-1))
+
+
 def test_random_ratio_is_respected():
     b, h, _ = _normalised(n=256)
     cb, ch = corrupt(b, h, HRI_LAYOUT, torch.Generator().manual_seed(1), mode="random", ratio=0.4)
@@ -91,4 +114,5 @@ def test_weak_augment_keeps_confidences_and_only_shifts_time():
     assert all(torch.allclose(x, y) for x, y in zip(out, (b, h, f)))
     with pytest.raises(ValueError):
         OcclusionConfig(modes=("elbow",))
-    assert set(MODES) == {"hand", "arm", "temporal_hand", "random"}
+    assert OcclusionConfig().modes == PAPER_MODES == ("hand", "arm", "temporal_hand", "random")
+    assert set(MODES) == set(PAPER_MODES) | {"lost_hand"}

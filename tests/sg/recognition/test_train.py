@@ -135,9 +135,13 @@ def test_cli(data, tmp_path, capsys):
     train_ds.subset(np.arange(64, 96)).save(tmp_path / "w2.npz")     # several files are joined
     assert main(["--data", str(tmp_path / "w.npz"), str(tmp_path / "w2.npz"), "--out", str(tmp_path / "two"),
                  "--config", "small", "--epochs", "1", "--batch-size", "16", "--quiet", "--precision", "fp32",
-                 "--threads", "1"]) == 0
+                 "--threads", "1", "--occlusion-modes", "hand", "lost_hand"]) == 0
     two = read_metadata(json.loads(capsys.readouterr().out)["checkpoint"])
     assert two["dataset_size"] == 96 and two["dataset_path"].endswith("w2.npz")
+    assert two["train_config"]["occlusion"]["modes"] == ["hand", "lost_hand"]
+    assert main(["--data", str(tmp_path / "w.npz"), "--out", str(tmp_path / "r3"), "--quiet",
+                 "--occlusion-modes", "elbow"]) == 2
+    assert "--occlusion-modes" in capsys.readouterr().err
     (tmp_path / "broken.npz").write_bytes(b"not a zip")
     assert main(["--data", str(tmp_path / "broken.npz"), "--out", str(tmp_path / "r2"), "--quiet"]) == 2
     assert "broken.npz" in capsys.readouterr().err
