@@ -29,6 +29,7 @@ from sg.core import skeleton as sk
 from sg.core.assets import ASSETS
 from sg.core.types import Detections, Frame, PersonPose, Track
 from sg.hardware.face import face_pose_from_keypoints
+from sg.perception.mediapipe_wholebody import nan_to_frame
 from sim.avatar import KEYPOINT_TOLERANCE
 
 SENSING_MODES = ("rendered", "ground-truth", "pixels")  # pixels: MediaPipe on the RGB (sim.pixel_sensor)
@@ -586,7 +587,15 @@ class ProjectedPoseSensor:
         for r, (sl, _) in enumerate(_FIT_ROWS):
             if not found[r]:
                 conf[sl] = 0.0
-        return np.concatenate([uv, conf[:, None]], axis=1)
+        if not found[0]:
+            return np.concatenate([uv, conf[:, None]], axis=1)
+        # A part the estimator lost has no place of its own: it is reported where the pixel path puts it (a hand at
+        # its wrist, the face at the nose), since the recognizer reads places whatever their confidence.
+        lost = uv.copy()
+        for r, (sl, _) in enumerate(_FIT_ROWS):
+            if not found[r]:
+                lost[sl] = np.nan
+        return nan_to_frame(lost, conf, (w, h)).astype(np.float64)
 
     def _spurious(self, track: Track, size: tuple[int, int]) -> PersonPose:
         """What a whole-body estimator returns on a box with nobody in it: scattered, low-confidence points."""

@@ -123,6 +123,22 @@ def test_the_fitted_sensor_misses_a_hand_where_the_fit_says_it_is_held(tmp_path,
         load_fit(bad)
 
 
+def test_a_hand_the_fitted_sensor_misses_is_reported_at_its_wrist_as_the_pixel_path_does(tmp_path, standing_recording):
+    from sim.world import PersonSpec, World, WorldConfig
+
+    missed = _fit_file(tmp_path, "low.json", parts__hands__detection__height_edges=[0.0, 0.5, 0.8],
+                       parts__hands__detection__height_factor=[1.0, 1.0, 1.0, 0.0])
+    config = WorldConfig(noise=PoseNoiseConfig.from_fit(missed), robot_dynamics=False, lidar=None, max_people=1)
+    with World(config, seed=3) as world:
+        world.reset([PersonSpec(standing_recording, 2.5, 0.0)], seed=3)
+        for _ in range(3):
+            world.step()
+            kp = world.pose_estimator.pose_of(0).keypoints
+            for hand, wrist in ((sk.LEFT_HAND, sk.LEFT_WRIST), (sk.RIGHT_HAND, sk.RIGHT_WRIST)):
+                assert np.all(kp[hand, 2] == 0.0) and np.allclose(kp[hand, :2], kp[wrist, :2])
+            assert np.all(kp[sk.FACE, 2] > 0.0) and np.ptp(kp[sk.FACE, 0]) > 5.0    # a found part keeps its shape
+
+
 def _fit_file(tmp_path, name="fit.json", scale=2.0, rate=1.0, **edit):
     doc = fit_document(_synthetic_pairs(clips=8, frames=10), "tests")
     for part in FIT_PARTS:
