@@ -3,7 +3,9 @@
 Measures, on this machine: inference latency of the ``paper`` model for one window and for 3
 tracks batched, side by side for eager float32, eager bf16 autocast, TorchScript, torch.compile
 and ONNX Runtime; and training throughput in windows per second with the clean + corrupted
-views (the occlusion_aug objective), float32 and bf16.
+views (the occlusion_aug objective, the training step of ``sg.recognition.train``), float32 and
+bf16, for the model's own unit layout and for the same units as pyskl writes them (the naive
+reference, ``sg.recognition.reference_layout``), timed in the same run.
 
 ``synthetic_dataset`` builds a learnable window dataset in pixel space: each class is a
 distinct right-arm trajectory (visible to the body stream) together with a distinct hand shape
@@ -211,50 +213,63 @@ def _infer(model, x) -> None:
         model(*x)
 
 
+TRAINING_LAYOUTS = ("ours", "pyskl")   # model.py's CPU layout; the same units as pyskl writes them (the naive reference)
+
+
 def bench_training(steps: int = 6, batch_size: int = 64, precisions: tuple[str, ...] = ("fp32", "bf16"),
-                   threads: int = 2, mode: str = "occlusion_aug") -> list[dict]:
-    """Training throughput of the paper model on constructed windows (clean + corrupted views)."""
-    from sg.recognition.losses import total_loss
-    from sg.recognition.model import DualStreamGCN, ModelConfig
-    from sg.recognition.train import Prepared, TrainConfig, bf16_supported, training_views
+                   threads: int = 2, mode: str = "occlusion_aug", layouts: tuple[str, ...] = TRAINING_LAYOUTS,
+                   rounds: int = 2) -> list[dict]:
+    """Training throughput of the paper model on constructed windows, per precision and unit layout.
+
+    Each step is ``sg.recognition.train.train_step`` (clean + corrupted views, one forward pass, SGD);
+    the layouts compute the same function (``reference_layout``) and are timed in alternating rounds of
+    ``steps / rounds`` steps, so a change in the machine's load falls on both.
+    """
+    from sg.recognition.model import DualStreamGCN
+    from sg.recognition.reference_layout import reference_layout
+    from sg.recognition.train import Prepared, TrainConfig, bf16_supported, train_step
 
     torch.set_num_threads(threads)
     ds = synthetic_dataset(num_classes=7, subjects=2, clips_per_class=4, frames=64, seed=0,
                            classes=tuple(f"c{k}" for k in range(7)))
     cfg = TrainConfig(mode=mode)
     data = Prepared(ds, cfg.features)
+    per_round = max(1, steps // max(1, rounds))
     rows = []
     for prec in precisions:
         if prec == "bf16" and not bf16_supported():
             rows.append({"precision": prec, "error": "CPU has no AMX / AVX512-BF16"})
             continue
         torch.manual_seed(0)
-        model = DualStreamGCN(cfg.model, len(ds.classes)).train()
-        opt = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9, weight_decay=1e-4)
-        gen = torch.Generator().manual_seed(0)
-        with_occ = mode != "standard"
+        base = DualStreamGCN(cfg.model, len(ds.classes)).train()
+        runs = {}
+        for name in layouts:
+            model = base if name == "ours" else reference_layout(base)
+            opt = torch.optim.SGD(model.parameters(), lr=0.01, momentum=0.9, weight_decay=1e-4)
+            runs[name] = {"model": model, "opt": opt, "gen": torch.Generator().manual_seed(0), "step": 0,
+                          "wall": 0.0, "cpu": 0.0, "timed": 0}
 
-        def step(i: int) -> None:
+        def step(run: dict) -> None:
+            i = run["step"]
             idx = torch.arange(i * batch_size, (i + 1) * batch_size) % len(data)
-            feats, b = training_views(data, idx, cfg, gen, model.layout, with_occ)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=prec == "bf16"):
-                o = model(*feats)
-            clean = tuple(x[:b] for x in o)
-            occ = tuple(x[b:] for x in o) if with_occ else None
-            loss, _ = total_loss(mode, clean, occ, data.label[idx], 0, cfg.loss)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            train_step(run["model"], run["opt"], data, idx, cfg, run["gen"], bf16=prec == "bf16")
+            run["step"] += 1
 
-        step(0)
-        t0, c0 = time.perf_counter(), time.process_time()
-        for i in range(1, steps + 1):
-            step(i)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        w = steps * batch_size
-        rows.append({"precision": prec, "mode": mode, "batch": batch_size, "steps": steps,
-                     "windows_per_s": w / wall, "cpu_s_per_window": cpu / w,
-                     "epoch_7k_s": 7055 / (w / wall)})
+        for run in runs.values():
+            step(run)                                   # the first step allocates; not timed
+        for _ in range(max(1, rounds)):
+            for run in runs.values():
+                t0, c0 = time.perf_counter(), time.process_time()
+                for _ in range(per_round):
+                    step(run)
+                run["wall"] += time.perf_counter() - t0
+                run["cpu"] += time.process_time() - c0
+                run["timed"] += per_round
+        for name, run in runs.items():
+            w = run["timed"] * batch_size
+            rows.append({"precision": prec, "layout": name, "mode": mode, "batch": batch_size, "steps": run["timed"],
+                         "windows_per_s": w / run["wall"], "cpu_s_per_window": run["cpu"] / w,
+                         "epoch_7k_s": 7055 / (w / run["wall"])})
     return rows
 
 
@@ -300,13 +315,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"| {r['backend']} | {r['batch']} | {r['median_ms']:.2f} | {r['p95_ms']:.2f} |")
     if not args.skip_train:
         report["training"] = bench_training(args.train_steps, threads=args.threads)
-        print("\n| precision | mode | batch | windows/s (clean + corrupted views) | CPU s per window | 7,055-window epoch, s |"
-              "\n|---|---|---|---|---|---|")
+        print("\n| precision | layout | mode | batch | windows/s (clean + corrupted views) | CPU s per window | "
+              "7,055-window epoch, s |\n|---|---|---|---|---|---|---|")
         for r in report["training"]:
             if "error" in r:
-                print(f"| {r['precision']} | failed: {r['error']} | | | | |")
+                print(f"| {r['precision']} | failed: {r['error']} | | | | | |")
             else:
-                print(f"| {r['precision']} | {r['mode']} | {r['batch']} | {r['windows_per_s']:.1f} | "
+                print(f"| {r['precision']} | {r['layout']} | {r['mode']} | {r['batch']} | {r['windows_per_s']:.1f} | "
                       f"{r['cpu_s_per_window']:.4f} | {r['epoch_7k_s']:.0f} |")
     print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
     if args.json:

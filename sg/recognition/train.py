@@ -171,6 +171,26 @@ def training_views(data: Prepared, idx: torch.Tensor, config: TrainConfig, gen: 
     return derive_channels(body, hands, face, layout, config.features), len(idx)
 
 
+def train_step(model: DualStreamGCN, optimizer: torch.optim.Optimizer, data: Prepared, idx: torch.Tensor,
+               config: TrainConfig, gen: torch.Generator, epoch: int = 0, device: torch.device = torch.device("cpu"),
+               bf16: bool = False) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """One optimizer step on a batch, both views in one forward pass; the loss parts, clean fused logits, labels."""
+    with_occ = config.mode != "standard"
+    feats, b = training_views(data, idx, config, gen, model.layout, with_occ)   # on the CPU: same draws anywhere
+    y = data.label[idx].to(device)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+        fused, body_l, hand_l = model(*(f.to(device, non_blocking=True) for f in feats))
+    clean = (fused[:b], body_l[:b], hand_l[:b])
+    occ = (fused[b:], body_l[b:], hand_l[b:]) if with_occ else None
+    loss, parts = total_loss(config.mode, clean, occ, y, epoch, config.loss)
+    if not math.isfinite(parts["total"]):
+        raise FloatingPointError(f"training diverged: loss {parts['total']}")
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return parts, clean[0].detach(), y
+
+
 def _set_head_only(model: DualStreamGCN, frozen: bool) -> None:
     for p in model.backbone_parameters():
         p.requires_grad_(not frozen)
@@ -286,7 +306,6 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
     n = len(data)
     bs = min(config.batch_size, n)
     steps_per_epoch = n // bs                 # drop the ragged last batch (BatchNorm needs > 1 sample)
-    with_occ = config.mode != "standard"
 
     base_meta = {
         "classes": list(dataset.classes), "layout": layout.name, "model_config": config.model.to_dict(),
@@ -340,21 +359,13 @@ def _train(dataset: WindowDataset, config: TrainConfig, out: Path, val: WindowDa
             for g in optimizer.param_groups:
                 g["lr"] = lr_at(epoch * steps_per_epoch + it, steps_per_epoch, config)
             idx = order[it * bs:(it + 1) * bs]
-            feats, b = training_views(data, idx, config, gen, layout, with_occ)   # on the CPU: same draws anywhere
-            y = data.label[idx].to(device)
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-                fused, body_l, hand_l = model(*(f.to(device, non_blocking=True) for f in feats))
-            clean = (fused[:b], body_l[:b], hand_l[:b])
-            occ = (fused[b:], body_l[b:], hand_l[b:]) if with_occ else None
-            loss, parts = total_loss(config.mode, clean, occ, y, epoch, config.loss)
-            if not math.isfinite(parts["total"]):
-                raise FloatingPointError(f"training diverged at epoch {epoch + 1}, step {it}: loss {parts['total']}")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            sums["loss"] += parts["total"] * b
-            sums["correct"] += int((clean[0].argmax(-1) == y).sum())
-            sums["seen"] += b
+            try:
+                parts, fused, y = train_step(model, optimizer, data, idx, config, gen, epoch, device, bf16)
+            except FloatingPointError as exc:
+                raise FloatingPointError(f"{exc} (epoch {epoch + 1}, step {it})") from None
+            sums["loss"] += parts["total"] * len(idx)
+            sums["correct"] += int((fused.argmax(-1) == y).sum())
+            sums["seen"] += len(idx)
             if progress:
                 bar.set_postfix(loss=f"{sums['loss'] / sums['seen']:.3f}", acc=f"{sums['correct'] / sums['seen']:.3f}")
         dt = time.perf_counter() - t0
