@@ -12,7 +12,8 @@
      frames whose body was found), the rate when the part is out of frame, the per-frame loss hazard
      P(missed | found a frame before) and recovery P(found | missed a frame before); the sampler is a
      two-state chain with the recovery and the binned rate as its stationary rate; for hands, the rate is also
-     scaled per bin of the wrist's height on the torso (``sim.sensors.wrist_height``; ``HEIGHT_EDGES``);
+     scaled per bin of the wrist's height on the torso (``sim.sensors.wrist_height``; ``HEIGHT_EDGES``) and per
+     bin of how far the torso is turned from the camera (``PersonObservation.facing``; ``FACING_EDGES``);
    - 2-D error: scale(d) * (point_bias + each axis Student-t(dof)), scale(d) = exp(c0 + c1 log(d / 2.5 m)), by
      maximum likelihood; point_bias is each point's median offset in units of the scale (MediaPipe's joints sit
      elsewhere than COCO's); swapped hands are left out and counted in the hand swap rate;
@@ -57,7 +58,9 @@ DIST_BINS = (1.5, 2.0, 2.5, 3.0, 3.5, 4.01)   # metres: detection is fitted and 
 # Hands: detection is also fitted per bin of wrist_height (0 shoulder, 1 hip): raised, upper torso, in front of the
 # mid-torso (a phone held in both hands: Holistic misses such hands most), lower.
 HEIGHT_EDGES = (0.0, 0.5, 0.8)
-HEIGHT_PSEUDO_FRAMES = 5          # each bin is shrunk toward the overall rate by this many frames at it
+# Hands, also per bin of |facing| (rad): Holistic finds hands less often the further the torso is turned away.
+FACING_EDGES = (0.2, 0.4)
+FACTOR_PSEUDO_FRAMES = 5          # each bin of a factor is shrunk toward the overall rate by this many frames at it
 # Rows of ``found``: a frame's five parts, the two hands kept apart (the fit pools them as "hands").
 FOUND_ROWS = ("body", "feet", "face", "left_hand", "right_hand")
 _ROW_SLICES = {"body": sk.BODY, "feet": sk.FEET, "face": sk.FACE, "left_hand": sk.LEFT_HAND, "right_hand": sk.RIGHT_HAND}
@@ -120,7 +123,8 @@ def record(placements: Sequence[Placement], frames: int, sensing: str = "pixels"
         raise CalibrationError(f"frames: need at least 2 per clip (for the AR(1) fit), got {frames}")
     pool = make_pool("lab", participants or (max(p.participant for p in placements) + 1))
     rows: dict[str, list] = {k: [] for k in ("truth", "visible", "in_frame", "estimate", "conf", "found", "distance",
-                                             "bearing", "facing", "light", "clip", "frame", "participant", "gesture")}
+                                             "bearing", "facing", "torso_facing", "light", "clip", "frame",
+                                             "participant", "gesture")}
     extra = {} if noise is None else {"noise": noise}
     done = 0
     for light in sorted({p.light for p in placements}):
@@ -146,6 +150,7 @@ def record(placements: Sequence[Placement], frames: int, sensing: str = "pixels"
                     for key, v in (("truth", ob.uv), ("visible", ob.visible), ("in_frame", ob.in_frame),
                                    ("estimate", kp[:, :2]), ("conf", kp[:, 2]), ("found", found_parts(kp[:, 2])),
                                    ("distance", ob.distance), ("bearing", pl.bearing), ("facing", pl.facing),
+                                   ("torso_facing", ob.facing),
                                    ("light", light), ("clip", clip), ("frame", k), ("participant", pl.participant),
                                    ("gesture", GESTURES.index(pl.gesture) if pl.gesture in GESTURES else -1)):
                         rows[key].append(v)
@@ -155,7 +160,7 @@ def record(placements: Sequence[Placement], frames: int, sensing: str = "pixels"
         finally:
             world.close()
     dtypes = {"truth": np.float32, "estimate": np.float32, "conf": np.float32, "distance": np.float32,
-              "bearing": np.float32, "facing": np.float32, "light": np.float32, "clip": np.int32, "frame": np.int32,
+              "bearing": np.float32, "facing": np.float32, "torso_facing": np.float32, "light": np.float32, "clip": np.int32, "frame": np.int32,
               "participant": np.int32, "gesture": np.int16}
     out = {k: np.asarray(v, dtypes.get(k)) for k, v in rows.items()}
     order = np.lexsort((out["frame"], out["clip"]))   # clips in placement order, whatever the light grouping
@@ -214,13 +219,21 @@ def fit_binned_rate(d: np.ndarray, y: np.ndarray, edges: Sequence[float] = None)
     return [round(float(c), 3) for c in centres], rate
 
 
-def fit_height_factor(height: np.ndarray, y: np.ndarray, edges: Sequence[float] = HEIGHT_EDGES) -> list[float]:
-    """Found rate per wrist-height bin over the overall rate (each bin shrunk toward 1 by HEIGHT_PSEUDO_FRAMES)."""
+def fit_factor(value: np.ndarray, y: np.ndarray, edges: Sequence[float]) -> list[float]:
+    """Found rate per bin of ``value`` over the overall rate (each bin shrunk toward 1 by FACTOR_PSEUDO_FRAMES)."""
     y = np.asarray(y, np.float64)
     overall = max(float(y.mean()), 1e-6) if len(y) else 1.0
-    b = np.searchsorted(np.asarray(edges, np.float64), np.asarray(height, np.float64), side="right")
-    return [round(float((y[b == k].sum() + HEIGHT_PSEUDO_FRAMES * overall) / (np.sum(b == k) + HEIGHT_PSEUDO_FRAMES)
+    b = np.searchsorted(np.asarray(edges, np.float64), np.asarray(value, np.float64), side="right")
+    return [round(float((y[b == k].sum() + FACTOR_PSEUDO_FRAMES * overall) / (np.sum(b == k) + FACTOR_PSEUDO_FRAMES)
                         / overall), 4) for k in range(len(edges) + 1)]
+
+
+def pair_facing(pairs: dict) -> np.ndarray | None:
+    """Per frame, |facing| of the torso from the camera: the sensed one, or the placement's in older pairs files."""
+    for key in ("torso_facing", "facing"):
+        if key in pairs:
+            return np.abs(np.asarray(pairs[key], np.float64))
+    return None
 
 
 def fit_student_t(e: np.ndarray, d: np.ndarray, c1: float | None = None) -> tuple[float, float, float]:
@@ -285,8 +298,9 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
     for part in FIT_PARTS:
         rows = _part_rows(pairs, part)
         # detection: parts other than the body only on frames whose body was found (Holistic needs the pose first)
-        d_in, y_in, y_out, h_in, lost, kept, back, missed = [], [], [], [], 0, 0, 0, 0
+        d_in, y_in, y_out, h_in, f_in, lost, kept, back, missed = [], [], [], [], [], 0, 0, 0, 0
         body = pairs["found"][:, 0]
+        facing = pair_facing(pairs)
         for row, sl in rows:
             in_view = pairs["in_frame"][:, sl].mean(1) >= 0.5
             cond = np.ones_like(body) if row == 0 else body
@@ -294,6 +308,8 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
             d_in.append(dist[in_view & cond]), y_in.append(y[in_view & cond]), y_out.append(y[~in_view & cond])
             if part == "hands":
                 h_in.append(wrist_height(pairs["truth"], ("left", "right")[row - 3])[in_view & cond])
+                if facing is not None:
+                    f_in.append(facing[in_view & cond])
             prev = consecutive & (in_view & cond)[1:] & (in_view & cond)[:-1] & y[:-1]
             lost += int(np.sum(prev & ~y[1:]))
             kept += int(np.sum(prev))
@@ -308,7 +324,11 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
                      "recovery": float((back + 0.5) / (missed + 1)),
                      "frames_in_frame": int(len(y_in)), "frames_out_of_frame": int(len(y_out))}
         if part == "hands":
-            detection.update(height_edges=list(HEIGHT_EDGES), height_factor=fit_height_factor(np.concatenate(h_in), y_in))
+            detection.update(height_edges=list(HEIGHT_EDGES), height_factor=fit_factor(np.concatenate(h_in), y_in,
+                                                                                       HEIGHT_EDGES))
+            if f_in:
+                detection.update(facing_edges=list(FACING_EDGES),
+                                 facing_factor=fit_factor(np.concatenate(f_in), y_in, FACING_EDGES))
         # error: both axes of every valid point, a seeded subsample for the t fit
         comps, cd, mags, confs = [], [], [], []
         z_all = []
@@ -421,14 +441,20 @@ def detection_by_distance(pairs: dict) -> dict[str, list[float | None]]:
     return out
 
 
-def hand_detection_by_height(pairs: dict) -> list[float | None]:
-    """Fraction of in-frame hands found (on frames whose body was found) per ``HEIGHT_EDGES`` bin of the wrist height."""
-    hits = np.zeros(len(HEIGHT_EDGES) + 1)
-    seen = np.zeros(len(HEIGHT_EDGES) + 1)
+def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
+    """Fraction of in-frame hands found (on frames whose body was found) per bin of ``by``: the wrist's height on
+    the torso (``HEIGHT_EDGES``) or the torso's |facing| (``FACING_EDGES``)."""
+    edges = HEIGHT_EDGES if by == "height" else FACING_EDGES
+    facing = pair_facing(pairs)
+    if by == "facing" and facing is None:
+        return [None] * (len(edges) + 1)
+    hits = np.zeros(len(edges) + 1)
+    seen = np.zeros(len(edges) + 1)
     for row, side in ((3, "left"), (4, "right")):
         sl = _ROW_SLICES[FOUND_ROWS[row]]
         ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
-        b = np.searchsorted(np.asarray(HEIGHT_EDGES), wrist_height(pairs["truth"], side)[ok], side="right")
+        value = wrist_height(pairs["truth"], side) if by == "height" else facing
+        b = np.searchsorted(np.asarray(edges), value[ok], side="right")
         np.add.at(hits, b, pairs["found"][ok, row])
         np.add.at(seen, b, 1)
     return [float(h / n) if n else None for h, n in zip(hits, seen)]
@@ -441,8 +467,10 @@ def compare(pixels: dict, fitted: dict) -> dict:
     out = {"ks": {}, "median_error_px": {}, "p90_error_px": {}, "points": {},
            "detection_by_distance": {"bins_m": list(DIST_BINS), "pixels": detection_by_distance(pixels),
                                      "fitted": detection_by_distance(fitted)},
-           "hand_detection_by_height": {"edges": list(HEIGHT_EDGES), "pixels": hand_detection_by_height(pixels),
-                                        "fitted": hand_detection_by_height(fitted)}}
+           "hand_detection_by_height": {"edges": list(HEIGHT_EDGES), "pixels": hand_detection_by(pixels, "height"),
+                                        "fitted": hand_detection_by(fitted, "height")},
+           "hand_detection_by_facing": {"edges": list(FACING_EDGES), "pixels": hand_detection_by(pixels, "facing"),
+                                        "fitted": hand_detection_by(fitted, "facing")}}
     for part in FIT_PARTS:
         a, _ = part_errors(pixels, part)
         b, _ = part_errors(fitted, part)
@@ -543,11 +571,14 @@ def _report_md(report: dict) -> str:
     for part in FIT_PARTS:
         cells = [f"{fmt(a)} / {fmt(b)}" for a, b in zip(det["pixels"][part], det["fitted"][part])]
         lines.append(f"| {part} | " + " | ".join(cells) + " |")
-    hd = c.get("hand_detection_by_height")
-    if hd:
+    for key, title in (("hand_detection_by_height", "wrist height on the torso (0 shoulder, 1 hip"),
+                       ("hand_detection_by_facing", "how far the torso is turned from the camera (|facing|, rad")):
+        hd = c.get(key)
+        if not hd:
+            continue
         e = hd["edges"]
         names = [f"< {e[0]:g}"] + [f"{a:g}-{b:g}" for a, b in zip(e, e[1:])] + [f">= {e[-1]:g}"]
-        lines += ["", "## Hand detection by wrist height on the torso (0 shoulder, 1 hip; pixels / fitted)", "",
+        lines += ["", f"## Hand detection by {title}; pixels / fitted)", "",
                   "| " + " | ".join(names) + " |", "|" + "---|" * len(names),
                   "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(hd["pixels"], hd["fitted"])) + " |"]
     lines += ["", "## Fitted parameters", "", "| part | found rate per bin | out of frame | loss hazard | recovery | dof | "

@@ -99,6 +99,8 @@ class PartFit:
     recovery: float                     # P(found | missed one 30-fps frame before): how long a miss lasts
     height_edges: tuple[float, ...]     # hands: inner edges of wrist_height bins ... (empty: detection ignores the pose)
     height_factor: tuple[float, ...]    # ... and the found rate in each bin over the part's overall rate
+    facing_edges: tuple[float, ...]     # hands: inner edges of bins of |facing| (rad, PersonObservation.facing) ...
+    facing_factor: tuple[float, ...]    # ... and the found rate in each over the overall rate (empty: not fitted)
     dof: float                          # each axis of the error: Student-t with this many degrees of freedom ...
     scale_log: tuple[float, float]      # ... and scale exp(c0 + c1 log(d / REFERENCE_DISTANCE)) px
     ar1: float                          # lag-one correlation at 30 fps of the error's normal scores
@@ -110,11 +112,14 @@ class PartFit:
     conf_mean: tuple[float, ...]        # ... and the mean and spread of the confidence in each bin
     conf_std: tuple[float, ...]
 
-    def detect_p(self, d: float, height: float | None = None) -> float:
-        """Probability of finding the part in frame at distance d (and, for a hand, with its wrist at ``height``)."""
+    def detect_p(self, d: float, height: float | None = None, facing: float | None = None) -> float:
+        """Probability of finding the part in frame at distance d (for a hand: its wrist at ``height``, the torso
+        turned ``facing`` rad from the camera)."""
         p = float(np.interp(d, self.detect_distance, self.detect_rate))
         if self.height_edges and height is not None and math.isfinite(height):
             p *= self.height_factor[int(np.searchsorted(self.height_edges, height, side="right"))]
+        if self.facing_edges and facing is not None and math.isfinite(facing):
+            p *= self.facing_factor[int(np.searchsorted(self.facing_edges, abs(facing), side="right"))]
         return min(p, 1.0)
 
     def scale(self, d: float) -> float:
@@ -160,14 +165,15 @@ def _pairs(where: str, obj, key: str, n: int) -> tuple[tuple[float, float], ...]
     return tuple(_numbers(where, {f"{key}[{k}]": xy}, f"{key}[{k}]", 2, -100.0, 100.0) for k, xy in enumerate(v))
 
 
-def _height_bins(where: str, det: dict) -> dict:
-    """The optional pose-dependent detection of a part (older fits have none: detection by distance only)."""
-    if "height_edges" not in det and "height_factor" not in det:
-        return {"height_edges": (), "height_factor": ()}
-    edges = _numbers(where, det, "height_edges", None, -100.0, 100.0)
+def _factor_bins(where: str, det: dict, name: str) -> dict:
+    """An optional detection factor of a part by ``name`` (height, facing); older fits lack them: factor 1."""
+    if f"{name}_edges" not in det and f"{name}_factor" not in det:
+        return {f"{name}_edges": (), f"{name}_factor": ()}
+    edges = _numbers(where, det, f"{name}_edges", None, -100.0, 100.0)
     if any(b <= a for a, b in zip(edges, edges[1:])):
-        raise SensorError(f"{where}: field 'height_edges' must increase, got {list(edges)}")
-    return {"height_edges": edges, "height_factor": _numbers(where, det, "height_factor", len(edges) + 1, 0.0, 100.0)}
+        raise SensorError(f"{where}: field '{name}_edges' must increase, got {list(edges)}")
+    return {f"{name}_edges": edges,
+            f"{name}_factor": _numbers(where, det, f"{name}_factor", len(edges) + 1, 0.0, 100.0)}
 
 
 def validate_fit(data, path: str = "<fit>") -> SensorFit:
@@ -197,7 +203,8 @@ def validate_fit(data, path: str = "<fit>") -> SensorFit:
             detect_out_of_frame=_number(f"{where}.detection", det, "out_of_frame", 0.0, 1.0),
             loss_hazard=_number(f"{where}.detection", det, "loss_hazard", 0.0, 1.0),
             recovery=_number(f"{where}.detection", det, "recovery", 0.0, 1.0),
-            **_height_bins(f"{where}.detection", det),
+            **_factor_bins(f"{where}.detection", det, "height"),
+            **_factor_bins(f"{where}.detection", det, "facing"),
             dof=_number(f"{where}.error", err, "dof", 0.5, 1000.0),
             scale_log=_numbers(f"{where}.error", err, "scale_log", 2, -20.0, 20.0),
             ar1=_number(f"{where}.error", err, "ar1", -0.999, 0.999),
@@ -290,6 +297,7 @@ class PersonObservation:
     distance: float         # head camera to mid-hip, horizontal, metres (see observe_person)
     face: np.ndarray        # (3,) the head's true yaw, pitch (by 90 deg), 1.0 when toward the camera; the sensors
                             # report yaw and pitch from the face landmarks and use only the toward flag
+    facing: float           # rad the torso is turned from square on to the camera (0 facing it, +-pi its back)
 
 
 def observe_person(world, i: int) -> PersonObservation:
@@ -313,7 +321,20 @@ def observe_person(world, i: int) -> PersonObservation:
     cam_pos, _ = cam.pose()
     mid_hip = kp[[11, 12]].mean(0)
     distance = float(np.linalg.norm((mid_hip - cam_pos)[:2]))
-    return PersonObservation(uv, depth, in_frame, visible, height_px, distance, _face_angles(kp, cam_pos))
+    return PersonObservation(uv, depth, in_frame, visible, height_px, distance, _face_angles(kp, cam_pos),
+                             torso_facing(kp, cam_pos))
+
+
+def torso_facing(kp: np.ndarray, cam_pos: np.ndarray) -> float:
+    """Signed angle (rad) from the torso's forward direction to the camera, horizontally; 0 when square on to it.
+
+    Forward is up x (right shoulder - left shoulder) over the mean of the shoulder and hip lines, from
+    3-D keypoints in the world frame (z up).
+    """
+    across = (kp[sk.RIGHT_SHOULDER] - kp[sk.LEFT_SHOULDER]) + (kp[sk.RIGHT_HIP] - kp[sk.LEFT_HIP])
+    forward = np.array([-across[1], across[0]])             # z x across, horizontal
+    to_cam = (cam_pos - kp[[sk.LEFT_HIP, sk.RIGHT_HIP]].mean(0))[:2]
+    return float(math.atan2(forward[0] * to_cam[1] - forward[1] * to_cam[0], forward @ to_cam))
 
 
 def _face_angles(kp: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
@@ -541,7 +562,7 @@ class ProjectedPoseSensor:
         for r, (sl, part) in enumerate(_FIT_ROWS):
             pf = fit.parts[part]
             height = float(wrist_height(ob.uv, ("left", "right")[r - 3])) if r >= 3 else None
-            p = pf.detect_p(d, height) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
+            p = pf.detect_p(d, height, ob.facing) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
             if state is None or p <= 0.0 or p >= 1.0:
                 q = p
             else:   # a two-state Markov chain: misses end at the fitted recovery rate, found p of the time

@@ -106,6 +106,51 @@ def test_the_fit_recovers_hand_detection_that_depends_on_where_the_hand_is_held(
     assert "height_factor" not in fit_pairs(pairs)[0]["parts"]["body"]["detection"]   # the body: by distance only
 
 
+def test_the_fit_recovers_hand_detection_that_falls_as_the_torso_turns_away():
+    from sim.calibrate import FACING_EDGES
+
+    pairs = _synthetic_pairs(clips=60, frames=30, seed=3)
+    rng = np.random.default_rng(6)
+    n = len(pairs["distance"])
+    pairs["torso_facing"] = np.repeat(rng.uniform(-0.6, 0.6, 60), 30).astype(np.float32)   # one turn per clip
+    rate = np.where(np.abs(pairs["torso_facing"]) < 0.2, 0.95, np.where(np.abs(pairs["torso_facing"]) < 0.4, 0.8, 0.5))
+    for row in (3, 4):
+        pairs["found"][:, row] = rng.random(n) < rate
+    det = fit_pairs(pairs)[0]["parts"]["hands"]["detection"]
+    assert det["facing_edges"] == list(FACING_EDGES) == [0.2, 0.4]
+    overall = np.mean(pairs["found"][:, 3:5])
+    np.testing.assert_allclose(np.array(det["facing_factor"]) * overall, [0.95, 0.8, 0.5], atol=0.05)
+    pairs["facing"] = pairs.pop("torso_facing")        # older pairs: the placement's facing stands in
+    assert fit_pairs(pairs)[0]["parts"]["hands"]["detection"]["facing_factor"] == det["facing_factor"]
+    del pairs["facing"]
+    assert "facing_factor" not in fit_pairs(pairs)[0]["parts"]["hands"]["detection"]   # nothing to fit it on
+
+
+def test_the_fitted_sensor_misses_hands_of_a_torso_turned_as_far_as_the_fit_says(tmp_path, standing_recording):
+    from sim.world import PersonSpec, World, WorldConfig
+
+    turned_missed = _fit_file(tmp_path, "turned.json", parts__hands__detection__facing_edges=[0.2, 0.4],
+                              parts__hands__detection__facing_factor=[1.0, 1.0, 0.0])
+    config = WorldConfig(noise=PoseNoiseConfig.from_fit(turned_missed), robot_dynamics=False, lidar=None, max_people=1)
+    found = {}
+    with World(config, seed=3) as world:
+        for facing in (0.0, 0.5):
+            world.reset([PersonSpec(standing_recording, 2.5, 0.0, facing=facing)], seed=3)
+            conf = []
+            for _ in range(4):
+                world.step()
+                conf.append(world.pose_estimator.pose_of(0).keypoints[sk.LEFT_HAND, 2])
+            found[facing] = np.array(conf)
+    assert np.all(found[0.0] > 0.0) and np.all(found[0.5] == 0.0)
+    older = _fit_file(tmp_path, "older_f.json")                      # pairs without a facing give no factor
+    assert "facing_factor" not in json.loads(older.read_text())["parts"]["hands"]["detection"]
+    assert load_fit(older).parts[3].facing_edges == ()                 # and such a fit loads: no facing factor
+    bad = _fit_file(tmp_path, "bad_f.json", parts__hands__detection__facing_edges=[0.2, 0.4],
+                    parts__hands__detection__facing_factor=[1.0])
+    with pytest.raises(SensorError, match=r"bad_f\.json: parts\.hands\.detection: field 'facing_factor'"):
+        load_fit(bad)
+
+
 def test_the_fitted_sensor_misses_a_hand_where_the_fit_says_it_is_held(tmp_path, standing_recording):
     # a person standing with the hands at the hips: wrist height about 1 on the torso
     low_missed = _fit_file(tmp_path, "low.json", parts__hands__detection__height_edges=[0.0, 0.5, 0.8],

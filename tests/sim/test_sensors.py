@@ -177,6 +177,20 @@ def test_face_angles_follow_the_head(world, standing_recording):
     assert world.pose_estimator.pose_of(0).face[2] < 0.2
 
 
+def test_the_torsos_facing_is_measured_from_the_line_to_the_camera(world, standing_recording):
+    world.move_prop(0, -30.0, 0.0)
+    for bearing, facing in ((0.0, 0.0), (0.25, 0.5), (-0.25, -0.5), (0.1, 2.5)):
+        world.reset([PersonSpec(standing_recording, 2.5, bearing, facing=facing)])
+        world.step()
+        assert abs(world.observation(0).facing) == pytest.approx(abs(facing), abs=0.05)
+    world.reset([PersonSpec(standing_recording, 2.5, 0.0, facing=0.5)])
+    world.step()
+    turned = world.observation(0).facing
+    world.reset([PersonSpec(standing_recording, 2.5, 0.0, facing=-0.5)])
+    world.step()
+    assert np.sign(turned) == -np.sign(world.observation(0).facing)      # signed: one way or the other
+
+
 def test_unknown_sensing_mode_is_rejected(world):
     with pytest.raises(SensorError, match="mode"):
         SegmentationDetector(world, mode="magic")
