@@ -7,15 +7,37 @@ import platform
 from pathlib import Path
 
 
-def cpu_model() -> str:
-    """The CPU's marketing name (``/proc/cpuinfo``), else what ``platform`` knows."""
+# Instruction sets that decide which precision and kernels pay off (bf16 training needs AMX or AVX512-BF16).
+_ISA_FLAGS = (("amx_bf16", "AMX"), ("avx512_bf16", "AVX512-BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2"))
+
+
+def _cpuinfo() -> list[str]:
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        return Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return []
+
+
+def _first(lines: list[str], key: str) -> str | None:
+    for line in lines:
+        if line.startswith(key) and ":" in line and line.split(":", 1)[0].strip() == key:
+            return line.split(":", 1)[1].strip()
+    return None
+
+
+def cpu_model() -> str:
+    """The CPU's marketing name, family and the vector units that matter here, e.g. 'AMD EPYC (family 23, AVX2)'."""
+    lines = _cpuinfo()
+    name = _first(lines, "model name")
+    if name is None:
+        return platform.processor() or platform.machine()
+    flags = set((_first(lines, "flags") or "").split())
+    isa = [label for flag, label in _ISA_FLAGS if flag in flags]
+    if "AVX-512" in isa and "AVX2" in isa:
+        isa.remove("AVX2")
+    family = _first(lines, "cpu family")
+    detail = ", ".join(([f"family {family}"] if family else []) + isa)
+    return f"{name} ({detail})" if detail else name
 
 
 def describe_machine() -> str:
