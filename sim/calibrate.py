@@ -160,8 +160,8 @@ def record(placements: Sequence[Placement], frames: int, sensing: str = "pixels"
         finally:
             world.close()
     dtypes = {"truth": np.float32, "estimate": np.float32, "conf": np.float32, "distance": np.float32,
-              "bearing": np.float32, "facing": np.float32, "torso_facing": np.float32, "light": np.float32, "clip": np.int32, "frame": np.int32,
-              "participant": np.int32, "gesture": np.int16}
+              "bearing": np.float32, "facing": np.float32, "torso_facing": np.float32, "light": np.float32,
+              "clip": np.int32, "frame": np.int32, "participant": np.int32, "gesture": np.int16}
     out = {k: np.asarray(v, dtypes.get(k)) for k, v in rows.items()}
     order = np.lexsort((out["frame"], out["clip"]))   # clips in placement order, whatever the light grouping
     return {k: v[order] for k, v in out.items()}
@@ -293,6 +293,7 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
     rng = np.random.default_rng(seed)
     swaps = hand_swaps(pairs)
     dist = pairs["distance"].astype(np.float64)
+    facing = pair_facing(pairs)
     consecutive = (pairs["clip"][1:] == pairs["clip"][:-1]) & (pairs["frame"][1:] == pairs["frame"][:-1] + 1)
     parts, counts = {}, {}
     for part in FIT_PARTS:
@@ -300,7 +301,6 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
         # detection: parts other than the body only on frames whose body was found (Holistic needs the pose first)
         d_in, y_in, y_out, h_in, f_in, lost, kept, back, missed = [], [], [], [], [], 0, 0, 0, 0
         body = pairs["found"][:, 0]
-        facing = pair_facing(pairs)
         for row, sl in rows:
             in_view = pairs["in_frame"][:, sl].mean(1) >= 0.5
             cond = np.ones_like(body) if row == 0 else body
@@ -445,7 +445,7 @@ def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
     """Fraction of in-frame hands found (on frames whose body was found) per bin of ``by``: the wrist's height on
     the torso (``HEIGHT_EDGES``) or the torso's |facing| (``FACING_EDGES``)."""
     edges = HEIGHT_EDGES if by == "height" else FACING_EDGES
-    facing = pair_facing(pairs)
+    facing = pair_facing(pairs) if by == "facing" else None
     if by == "facing" and facing is None:
         return [None] * (len(edges) + 1)
     hits = np.zeros(len(edges) + 1)

@@ -20,8 +20,9 @@ def _cpuinfo() -> list[str]:
 
 def _first(lines: list[str], key: str) -> str | None:
     for line in lines:
-        if line.startswith(key) and ":" in line and line.split(":", 1)[0].strip() == key:
-            return line.split(":", 1)[1].strip()
+        name, sep, value = line.partition(":")
+        if sep and name.strip() == key:
+            return value.strip()
     return None
 
 
