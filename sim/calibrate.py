@@ -12,8 +12,9 @@
      frames whose body was found), the rate when the part is out of frame, the per-frame loss hazard
      P(missed | found a frame before) and recovery P(found | missed a frame before); the sampler is a
      two-state chain with the recovery and the binned rate as its stationary rate; for hands, the rate is also
-     scaled per bin of the wrist's height on the torso (``sim.sensors.wrist_height``; ``HEIGHT_EDGES``) and per
-     bin of how far the torso is turned from the camera (``PersonObservation.facing``; ``FACING_EDGES``);
+     scaled per bin of the wrist's height on the torso (``sim.sensors.wrist_height``; ``HEIGHT_EDGES``), of how
+     far the torso is turned from the camera (``PersonObservation.facing``; ``FACING_EDGES``) and of how large the
+     hand looks (``sim.sensors.hand_span``; ``SPAN_EDGES``), the three factors fitted jointly (``fit_factors``);
    - 2-D error: scale(d) * (point_bias + each axis Student-t(dof)), scale(d) = exp(c0 + c1 log(d / 2.5 m)), by
      maximum likelihood; point_bias is each point's median offset in units of the scale (MediaPipe's joints sit
      elsewhere than COCO's); swapped hands are left out and counted in the hand swap rate;
@@ -44,8 +45,8 @@ import numpy as np
 
 from sg.core import skeleton as sk
 from sg.core.types import ALL_CLASSES
-from sim.sensors import (DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, validate_fit,
-                         wrist_height)
+from sim.sensors import (DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, hand_span,
+                         validate_fit, wrist_height)
 
 GESTURES = ALL_CLASSES            # every gesture: a hand at the face (phone, scratch, salute) is missed more often
 DISTANCES = (1.5, 4.0)             # metres, drawn uniformly
@@ -60,7 +61,12 @@ DIST_BINS = (1.5, 2.0, 2.5, 3.0, 3.5, 4.01)   # metres: detection is fitted and 
 HEIGHT_EDGES = (0.0, 0.5, 0.8)
 # Hands, also per bin of |facing| (rad): Holistic finds hands less often the further the torso is turned away.
 FACING_EDGES = (0.2, 0.4)
-FACTOR_PSEUDO_FRAMES = 5          # each bin of a factor is shrunk toward the overall rate by this many frames at it
+# Hands, also per bin of hand_span (the hand's box over the torso's length; edges near the quintiles of the lab
+# pool's frames): Holistic misses a hand it sees edge-on, curled or foreshortened (0.55 found in the smallest fifth,
+# 0.99 in the largest), in every gesture, and the height and facing do not account for it.
+SPAN_EDGES = (0.33, 0.35, 0.375, 0.41)
+FACTOR_PSEUDO_FRAMES = 5          # each bin of a factor is shrunk toward no effect by this many frames at it
+FACTOR_ITERATIONS = 200           # most backfitting sweeps of fit_factors (they stop once nothing moves 1e-6)
 # Rows of ``found``: a frame's five parts, the two hands kept apart (the fit pools them as "hands").
 FOUND_ROWS = ("body", "feet", "face", "left_hand", "right_hand")
 _ROW_SLICES = {"body": sk.BODY, "feet": sk.FEET, "face": sk.FACE, "left_hand": sk.LEFT_HAND, "right_hand": sk.RIGHT_HAND}
@@ -219,13 +225,33 @@ def fit_binned_rate(d: np.ndarray, y: np.ndarray, edges: Sequence[float] = None)
     return [round(float(c), 3) for c in centres], rate
 
 
-def fit_factor(value: np.ndarray, y: np.ndarray, edges: Sequence[float]) -> list[float]:
-    """Found rate per bin of ``value`` over the overall rate (each bin shrunk toward 1 by FACTOR_PSEUDO_FRAMES)."""
+def fit_factors(base: np.ndarray, y: np.ndarray, factors: dict[str, tuple[np.ndarray, Sequence[float]]]
+                ) -> dict[str, list[float]]:
+    """Multiplicative detection factors fitted jointly: found ~ min(1, base * prod_j factor_j[bin of value_j]).
+
+    ``base`` is each frame's rate from distance alone; ``factors`` maps a name to (value per frame, inner bin edges).
+    Backfitting: each factor in turn is scaled in each of its bins by the found count over the count the whole model
+    predicts there, capped at 1 as the sensor caps it (without the cap this is the maximum-likelihood step of a
+    multiplicative rate model), each bin shrunk toward no change by FACTOR_PSEUDO_FRAMES. Fitted one at a time,
+    factors of correlated covariates (a hand at the face is high, turned and small) would count the same misses twice.
+    """
     y = np.asarray(y, np.float64)
-    overall = max(float(y.mean()), 1e-6) if len(y) else 1.0
-    b = np.searchsorted(np.asarray(edges, np.float64), np.asarray(value, np.float64), side="right")
-    return [round(float((y[b == k].sum() + FACTOR_PSEUDO_FRAMES * overall) / (np.sum(b == k) + FACTOR_PSEUDO_FRAMES)
-                        / overall), 4) for k in range(len(edges) + 1)]
+    base = np.asarray(base, np.float64)
+    bins = {k: np.searchsorted(np.asarray(e, np.float64), np.asarray(v, np.float64), side="right")
+            for k, (v, e) in factors.items()}
+    f = {k: np.ones(len(e) + 1) for k, (_, e) in factors.items()}
+    for _ in range(FACTOR_ITERATIONS):
+        before = {k: v.copy() for k, v in f.items()}
+        for k, b in bins.items():
+            model = np.minimum(1.0, base * np.prod([f[j][bins[j]] for j in f], axis=0))
+            hits = np.bincount(b, y, len(f[k]))
+            pred = np.bincount(b, model, len(f[k]))
+            seen = np.bincount(b, minlength=len(f[k]))
+            prior = FACTOR_PSEUDO_FRAMES * np.where(seen > 0, pred / np.maximum(seen, 1), 1.0)
+            f[k] = f[k] * (hits + prior) / (pred + prior)
+        if max(float(np.abs(f[k] - before[k]).max()) for k in f) < 1e-6:
+            break
+    return {k: [round(float(x), 4) for x in v] for k, v in f.items()}
 
 
 def pair_facing(pairs: dict) -> np.ndarray | None:
@@ -299,7 +325,7 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
     for part in FIT_PARTS:
         rows = _part_rows(pairs, part)
         # detection: parts other than the body only on frames whose body was found (Holistic needs the pose first)
-        d_in, y_in, y_out, h_in, f_in, lost, kept, back, missed = [], [], [], [], [], 0, 0, 0, 0
+        d_in, y_in, y_out, h_in, f_in, s_in, lost, kept, back, missed = [], [], [], [], [], [], 0, 0, 0, 0
         body = pairs["found"][:, 0]
         for row, sl in rows:
             in_view = pairs["in_frame"][:, sl].mean(1) >= 0.5
@@ -308,6 +334,7 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
             d_in.append(dist[in_view & cond]), y_in.append(y[in_view & cond]), y_out.append(y[~in_view & cond])
             if part == "hands":
                 h_in.append(wrist_height(pairs["truth"], ("left", "right")[row - 3])[in_view & cond])
+                s_in.append(hand_span(pairs["truth"], ("left", "right")[row - 3])[in_view & cond])
                 if facing is not None:
                     f_in.append(facing[in_view & cond])
             prev = consecutive & (in_view & cond)[1:] & (in_view & cond)[:-1] & y[:-1]
@@ -324,11 +351,13 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
                      "recovery": float((back + 0.5) / (missed + 1)),
                      "frames_in_frame": int(len(y_in)), "frames_out_of_frame": int(len(y_out))}
         if part == "hands":
-            detection.update(height_edges=list(HEIGHT_EDGES), height_factor=fit_factor(np.concatenate(h_in), y_in,
-                                                                                       HEIGHT_EDGES))
+            covariates = {"height": (np.concatenate(h_in), HEIGHT_EDGES), "span": (np.concatenate(s_in), SPAN_EDGES)}
             if f_in:
-                detection.update(facing_edges=list(FACING_EDGES),
-                                 facing_factor=fit_factor(np.concatenate(f_in), y_in, FACING_EDGES))
+                covariates["facing"] = (np.concatenate(f_in), FACING_EDGES)
+            factors = fit_factors(np.interp(d_in, centres, rate), y_in, covariates)
+            for name in ("height", "facing", "span"):
+                if name in factors:
+                    detection.update({f"{name}_edges": list(covariates[name][1]), f"{name}_factor": factors[name]})
         # error: both axes of every valid point, a seeded subsample for the t fit
         comps, cd, mags, confs = [], [], [], []
         z_all = []
@@ -443,8 +472,8 @@ def detection_by_distance(pairs: dict) -> dict[str, list[float | None]]:
 
 def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
     """Fraction of in-frame hands found (on frames whose body was found) per bin of ``by``: the wrist's height on
-    the torso (``HEIGHT_EDGES``) or the torso's |facing| (``FACING_EDGES``)."""
-    edges = HEIGHT_EDGES if by == "height" else FACING_EDGES
+    the torso (``HEIGHT_EDGES``), the torso's |facing| (``FACING_EDGES``) or the hand's span (``SPAN_EDGES``)."""
+    edges = {"height": HEIGHT_EDGES, "facing": FACING_EDGES, "span": SPAN_EDGES}[by]
     facing = pair_facing(pairs) if by == "facing" else None
     if by == "facing" and facing is None:
         return [None] * (len(edges) + 1)
@@ -453,11 +482,32 @@ def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
     for row, side in ((3, "left"), (4, "right")):
         sl = _ROW_SLICES[FOUND_ROWS[row]]
         ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
-        value = wrist_height(pairs["truth"], side) if by == "height" else facing
+        value = {"height": wrist_height, "span": hand_span}[by](pairs["truth"], side) if facing is None else facing
         b = np.searchsorted(np.asarray(edges), value[ok], side="right")
         np.add.at(hits, b, pairs["found"][ok, row])
         np.add.at(seen, b, 1)
     return [float(h / n) if n else None for h, n in zip(hits, seen)]
+
+
+CLIP_RATE_EDGES = (0.1, 0.5, 0.9, 1.0)   # a clip's found fraction of one hand: < 0.1, 0.1-0.5, 0.5-0.9, 0.9-1, all
+
+
+def clip_detection_histogram(pairs: dict, min_frames: int = 16) -> list[float]:
+    """Share of (clip, hand) pairs by the fraction of the clip's frames in which the in-frame hand was found, in the
+    bins of CLIP_RATE_EDGES (the last: every frame). Holistic mostly finds a hand throughout or loses it for long;
+    a sensor with the right per-frame rate but independent misses fills the middle bins instead."""
+    rates = []
+    for row, side in ((3, "left"), (4, "right")):
+        sl = _ROW_SLICES[FOUND_ROWS[row]]
+        ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
+        for clip in np.unique(pairs["clip"]):
+            m = ok & (pairs["clip"] == clip)
+            if m.sum() >= min_frames:
+                rates.append(float(pairs["found"][m, row].mean()))
+    if not rates:
+        return [0.0] * (len(CLIP_RATE_EDGES) + 1)
+    b = np.searchsorted(CLIP_RATE_EDGES, np.asarray(rates), side="right")
+    return [round(float(np.mean(b == k)), 4) for k in range(len(CLIP_RATE_EDGES) + 1)]
 
 
 def compare(pixels: dict, fitted: dict) -> dict:
@@ -470,7 +520,11 @@ def compare(pixels: dict, fitted: dict) -> dict:
            "hand_detection_by_height": {"edges": list(HEIGHT_EDGES), "pixels": hand_detection_by(pixels, "height"),
                                         "fitted": hand_detection_by(fitted, "height")},
            "hand_detection_by_facing": {"edges": list(FACING_EDGES), "pixels": hand_detection_by(pixels, "facing"),
-                                        "fitted": hand_detection_by(fitted, "facing")}}
+                                        "fitted": hand_detection_by(fitted, "facing")},
+           "hand_detection_by_span": {"edges": list(SPAN_EDGES), "pixels": hand_detection_by(pixels, "span"),
+                                      "fitted": hand_detection_by(fitted, "span")},
+           "hand_detection_per_clip": {"pixels": clip_detection_histogram(pixels),
+                                       "fitted": clip_detection_histogram(fitted)}}
     for part in FIT_PARTS:
         a, _ = part_errors(pixels, part)
         b, _ = part_errors(fitted, part)
@@ -572,7 +626,8 @@ def _report_md(report: dict) -> str:
         cells = [f"{fmt(a)} / {fmt(b)}" for a, b in zip(det["pixels"][part], det["fitted"][part])]
         lines.append(f"| {part} | " + " | ".join(cells) + " |")
     for key, title in (("hand_detection_by_height", "wrist height on the torso (0 shoulder, 1 hip"),
-                       ("hand_detection_by_facing", "how far the torso is turned from the camera (|facing|, rad")):
+                       ("hand_detection_by_facing", "how far the torso is turned from the camera (|facing|, rad"),
+                       ("hand_detection_by_span", "how large the hand looks (its box over the torso's length")):
         hd = c.get(key)
         if not hd:
             continue
@@ -581,6 +636,11 @@ def _report_md(report: dict) -> str:
         lines += ["", f"## Hand detection by {title}; pixels / fitted)", "",
                   "| " + " | ".join(names) + " |", "|" + "---|" * len(names),
                   "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(hd["pixels"], hd["fitted"])) + " |"]
+    hc = c.get("hand_detection_per_clip")
+    if hc:
+        lines += ["", "## Clips by the share of their frames in which a hand was found (pixels / fitted)", "",
+                  "| < 0.1 | 0.1-0.5 | 0.5-0.9 | 0.9-1 | every frame |", "|---|---|---|---|---|",
+                  "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(hc["pixels"], hc["fitted"])) + " |"]
     lines += ["", "## Fitted parameters", "", "| part | found rate per bin | out of frame | loss hazard | recovery | dof | "
               "scale at 2.5 m px | scale exponent | AR(1) | shared |", "|---|---|---|---|---|---|---|---|---|---|"]
     for part in FIT_PARTS:

@@ -77,6 +77,17 @@ def wrist_height(uv: np.ndarray, side: str) -> np.ndarray:
     return (uv[..., w, 1] - uv[..., s, 1]) / np.where(np.abs(span) < 1.0, 1.0, span)
 
 
+def hand_span(uv: np.ndarray, side: str) -> np.ndarray:
+    """How large a hand looks, from (..., 133, 2) pixels: the diagonal of its 21 points' box over the torso's image
+    length (mid-shoulder to mid-hip). On the calibration's frames it spans 0.30-0.53 (5th-95th percentile); a stop's
+    open palm reads 0.49 (median), a hand busy on a phone or cup 0.33."""
+    hand = uv[..., sk.LEFT_HAND if side == "left" else sk.RIGHT_HAND, :]
+    diag = np.linalg.norm(hand.max(axis=-2) - hand.min(axis=-2), axis=-1)
+    shoulders = 0.5 * (uv[..., sk.LEFT_SHOULDER, :] + uv[..., sk.RIGHT_SHOULDER, :])
+    hips = 0.5 * (uv[..., sk.LEFT_HIP, :] + uv[..., sk.RIGHT_HIP, :])
+    return diag / np.maximum(np.linalg.norm(shoulders - hips, axis=-1), 1.0)
+
+
 def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) -> np.ndarray:
     """(133, 2) standard normal errors whose points share ``shared[r]`` of their variance within each row of _FIT_ROWS.
 
@@ -101,6 +112,8 @@ class PartFit:
     height_factor: tuple[float, ...]    # ... and the found rate in each bin over the part's overall rate
     facing_edges: tuple[float, ...]     # hands: inner edges of bins of |facing| (rad, PersonObservation.facing) ...
     facing_factor: tuple[float, ...]    # ... and the found rate in each over the overall rate (empty: not fitted)
+    span_edges: tuple[float, ...]       # hands: inner edges of bins of hand_span (a hand seen small is missed) ...
+    span_factor: tuple[float, ...]      # ... and its factor in each (the three factors are fitted jointly)
     dof: float                          # each axis of the error: Student-t with this many degrees of freedom ...
     scale_log: tuple[float, float]      # ... and scale exp(c0 + c1 log(d / REFERENCE_DISTANCE)) px
     ar1: float                          # lag-one correlation at 30 fps of the error's normal scores
@@ -112,14 +125,16 @@ class PartFit:
     conf_mean: tuple[float, ...]        # ... and the mean and spread of the confidence in each bin
     conf_std: tuple[float, ...]
 
-    def detect_p(self, d: float, height: float | None = None, facing: float | None = None) -> float:
+    def detect_p(self, d: float, height: float | None = None, facing: float | None = None,
+                 span: float | None = None) -> float:
         """Probability of finding the part in frame at distance d (for a hand: its wrist at ``height``, the torso
-        turned ``facing`` rad from the camera)."""
+        turned ``facing`` rad from the camera, the hand looking ``span`` large)."""
         p = float(np.interp(d, self.detect_distance, self.detect_rate))
-        if self.height_edges and height is not None and math.isfinite(height):
-            p *= self.height_factor[int(np.searchsorted(self.height_edges, height, side="right"))]
-        if self.facing_edges and facing is not None and math.isfinite(facing):
-            p *= self.facing_factor[int(np.searchsorted(self.facing_edges, abs(facing), side="right"))]
+        for edges, factor, value in ((self.height_edges, self.height_factor, height),
+                                     (self.facing_edges, self.facing_factor, None if facing is None else abs(facing)),
+                                     (self.span_edges, self.span_factor, span)):
+            if edges and value is not None and math.isfinite(value):
+                p *= factor[int(np.searchsorted(edges, value, side="right"))]
         return min(p, 1.0)
 
     def scale(self, d: float) -> float:
@@ -166,7 +181,7 @@ def _pairs(where: str, obj, key: str, n: int) -> tuple[tuple[float, float], ...]
 
 
 def _factor_bins(where: str, det: dict, name: str) -> dict:
-    """An optional detection factor of a part by ``name`` (height, facing); older fits lack them: factor 1."""
+    """An optional detection factor of a part by ``name`` (height, facing, span); older fits lack them: factor 1."""
     if f"{name}_edges" not in det and f"{name}_factor" not in det:
         return {f"{name}_edges": (), f"{name}_factor": ()}
     edges = _numbers(where, det, f"{name}_edges", None, -100.0, 100.0)
@@ -205,6 +220,7 @@ def validate_fit(data, path: str = "<fit>") -> SensorFit:
             recovery=_number(f"{where}.detection", det, "recovery", 0.0, 1.0),
             **_factor_bins(f"{where}.detection", det, "height"),
             **_factor_bins(f"{where}.detection", det, "facing"),
+            **_factor_bins(f"{where}.detection", det, "span"),
             dof=_number(f"{where}.error", err, "dof", 0.5, 1000.0),
             scale_log=_numbers(f"{where}.error", err, "scale_log", 2, -20.0, 20.0),
             ar1=_number(f"{where}.error", err, "ar1", -0.999, 0.999),
@@ -561,8 +577,10 @@ class ProjectedPoseSensor:
         u = rng.random(len(_FIT_ROWS))
         for r, (sl, part) in enumerate(_FIT_ROWS):
             pf = fit.parts[part]
-            height = float(wrist_height(ob.uv, ("left", "right")[r - 3])) if r >= 3 else None
-            p = pf.detect_p(d, height, ob.facing) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
+            side = ("left", "right")[r - 3] if r >= 3 else None
+            height = float(wrist_height(ob.uv, side)) if side else None
+            span = float(hand_span(ob.uv, side)) if side else None
+            p = pf.detect_p(d, height, ob.facing, span) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
             if state is None or p <= 0.0 or p >= 1.0:
                 q = p
             else:   # a two-state Markov chain: misses end at the fitted recovery rate, found p of the time

@@ -126,6 +126,77 @@ def test_the_fit_recovers_hand_detection_that_falls_as_the_torso_turns_away():
     assert "facing_factor" not in fit_pairs(pairs)[0]["parts"]["hands"]["detection"]   # nothing to fit it on
 
 
+def test_factors_fitted_together_do_not_count_the_same_misses_twice():
+    from sim.calibrate import fit_factors
+
+    rng = np.random.default_rng(7)
+    n = 20000
+    a = rng.random(n)
+    b = np.where(rng.random(n) < 0.8, a, rng.random(n))        # a second covariate that mostly repeats the first
+    y = rng.random(n) < np.where(a < 0.5, 0.3, 0.9)               # only the first one matters
+    f = fit_factors(np.full(n, 0.6), y, {"a": (a, [0.5]), "b": (b, [0.5])})
+    model = 0.6 * np.array(f["a"])[(a >= 0.5).astype(int)] * np.array(f["b"])[(b >= 0.5).astype(int)]
+    for cell in ((a < 0.5) & (b < 0.5), (a < 0.5) & (b >= 0.5), (a >= 0.5) & (b < 0.5), (a >= 0.5) & (b >= 0.5)):
+        assert model[cell].mean() == pytest.approx(y[cell].mean(), abs=0.04)
+    assert f["b"][1] / f["b"][0] < 1.3          # fitted alone, b would take a factor of 3 from a's misses
+    capped = fit_factors(np.full(n, 0.9), y, {"a": (a, [0.5])})   # 0.9 * factor cannot exceed 1: it is capped
+    assert np.minimum(1.0, 0.9 * np.array(capped["a"])[1]) == pytest.approx(y[a >= 0.5].mean(), abs=0.02)
+
+
+def test_the_fit_recovers_hand_detection_that_depends_on_how_large_the_hand_looks():
+    from sim.calibrate import SPAN_EDGES, hand_detection_by
+    from sim.sensors import hand_span, validate_fit
+
+    pairs = _synthetic_pairs(clips=60, frames=30, seed=4)
+    rng = np.random.default_rng(8)
+    truth = pairs["truth"].astype(np.float64)
+    n = len(truth)
+    truth[:, [sk.LEFT_SHOULDER, sk.RIGHT_SHOULDER], 1], truth[:, [sk.LEFT_HIP, sk.RIGHT_HIP], 1] = 150.0, 300.0
+    for hand, side in ((sk.LEFT_HAND, "left"), (sk.RIGHT_HAND, "right")):   # each clip's hands at a size of its own
+        centre = truth[:, hand].mean(1, keepdims=True)
+        size = np.repeat(rng.uniform(0.25, 0.5, 60), 30) / hand_span(truth, side)
+        truth[:, hand] = centre + (truth[:, hand] - centre) * size[:, None, None]
+    pairs["truth"] = truth.astype(np.float32)
+    for row, side in ((3, "left"), (4, "right")):
+        pairs["found"][:, row] = rng.random(n) < np.where(hand_span(pairs["truth"], side) < 0.35, 0.3, 0.95)
+    doc = fit_document(pairs, "tests")
+    det = doc["parts"]["hands"]["detection"]
+    assert det["span_edges"] == list(SPAN_EDGES)
+    hands = validate_fit(doc).parts[3]
+    observed = hand_detection_by(pairs, "span")
+    for side, row in (("left", 3), ("right", 4)):
+        span = hand_span(pairs["truth"], side)
+        p = np.array([hands.detect_p(d, span=s) for d, s in zip(pairs["distance"], span)])
+        b = np.searchsorted(SPAN_EDGES, span, side="right")
+        for k in range(len(SPAN_EDGES) + 1):
+            if np.sum(b == k) > 100:
+                assert p[b == k].mean() == pytest.approx(pairs["found"][b == k, row].mean(), abs=0.08), (side, k)
+    assert observed[0] < 0.4 and observed[-1] > 0.9
+
+
+def test_hand_span_is_the_hand_box_over_the_torso_length():
+    from sim.sensors import hand_span
+
+    uv = np.zeros((sk.NUM_WHOLEBODY, 2))
+    uv[[sk.LEFT_SHOULDER, sk.RIGHT_SHOULDER]] = [[100.0, 100.0], [140.0, 100.0]]
+    uv[[sk.LEFT_HIP, sk.RIGHT_HIP]] = [[105.0, 300.0], [135.0, 300.0]]
+    uv[sk.LEFT_HAND] = [60.0, 200.0]
+    uv[sk.LEFT_HAND.start] = [0.0, 200.0]
+    uv[sk.LEFT_HAND.start + 1] = [60.0, 280.0]             # a 60 x 80 px box: diagonal 100 px, torso 200 px
+    assert hand_span(uv, "left") == pytest.approx(0.5)
+    assert hand_span(np.stack([uv, uv]), "left").shape == (2,)
+
+
+def test_clips_are_counted_by_how_often_their_hand_was_found():
+    from sim.calibrate import clip_detection_histogram
+
+    pairs = _synthetic_pairs(clips=4, frames=20, seed=5)
+    pairs["found"][:, 3:5] = True
+    pairs["found"][pairs["clip"] == 0, 3] = False                                 # a hand lost for the whole clip
+    pairs["found"][(pairs["clip"] == 1) & (pairs["frame"] % 3 == 0), 4] = False   # found 13 frames of 20
+    assert clip_detection_histogram(pairs) == [0.125, 0.0, 0.125, 0.0, 0.75]
+
+
 def test_the_fitted_sensor_misses_hands_of_a_torso_turned_as_far_as_the_fit_says(tmp_path, standing_recording):
     from sim.world import PersonSpec, World, WorldConfig
 
@@ -168,6 +239,23 @@ def test_the_fitted_sensor_misses_a_hand_where_the_fit_says_it_is_held(tmp_path,
         load_fit(bad)
 
 
+def test_the_fitted_sensor_misses_a_hand_it_sees_as_small_as_the_fit_says(tmp_path, standing_recording):
+    small_missed = _fit_file(tmp_path, "small.json", parts__hands__detection__span_edges=[10.0],
+                             parts__hands__detection__span_factor=[0.0, 1.0])    # every real hand is under 10
+    large_missed = _fit_file(tmp_path, "large.json", parts__hands__detection__span_edges=[10.0],
+                             parts__hands__detection__span_factor=[1.0, 0.0])
+    _, small = _body_errors(PoseNoiseConfig.from_fit(small_missed), standing_recording, frames=4)
+    _, large = _body_errors(PoseNoiseConfig.from_fit(large_missed), standing_recording, frames=4)
+    assert np.all(small == 0.0) and np.all(large > 0.0)
+    older = _fit_file(tmp_path, "older_s.json", parts__hands__detection__span_edges=None,
+                      parts__hands__detection__span_factor=None)
+    assert load_fit(older).parts[3].span_edges == ()                    # fits made before: no span factor
+    bad = _fit_file(tmp_path, "bad_s.json", parts__hands__detection__span_edges=[0.4, 0.3],
+                    parts__hands__detection__span_factor=[1.0, 1.0, 1.0])
+    with pytest.raises(SensorError, match=r"bad_s\.json: parts\.hands\.detection: field 'span_edges' must increase"):
+        load_fit(bad)
+
+
 def test_a_hand_the_fitted_sensor_misses_is_reported_at_its_wrist_as_the_pixel_path_does(tmp_path, standing_recording):
     from sim.world import PersonSpec, World, WorldConfig
 
@@ -189,6 +277,7 @@ def _fit_file(tmp_path, name="fit.json", scale=2.0, rate=1.0, **edit):
     for part in FIT_PARTS:
         det = doc["parts"][part]["detection"]
         det.update(rate=[rate] * len(det["distance_m"]), out_of_frame=rate, loss_hazard=0.0, recovery=1.0)
+        det.update({k: [1.0] * len(v) for k, v in det.items() if k.endswith("_factor")})   # no pose effect unless edited
         doc["parts"][part]["error"].update(dof=50.0, scale_log=[math.log(scale), 0.0], ar1=0.0,
                                            point_bias=[[0.0, 0.0]] * len(doc["parts"][part]["error"]["point_bias"]))
     doc["hands"]["swap_rate"] = 0.0
