@@ -482,7 +482,7 @@ def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
     for row, side in ((3, "left"), (4, "right")):
         sl = _ROW_SLICES[FOUND_ROWS[row]]
         ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
-        value = {"height": wrist_height, "span": hand_span}[by](pairs["truth"], side) if facing is None else facing
+        value = facing if by == "facing" else {"height": wrist_height, "span": hand_span}[by](pairs["truth"], side)
         b = np.searchsorted(np.asarray(edges), value[ok], side="right")
         np.add.at(hits, b, pairs["found"][ok, row])
         np.add.at(seen, b, 1)

@@ -109,11 +109,11 @@ class PartFit:
     loss_hazard: float                  # P(missed | found one 30-fps frame before), as measured (reported)
     recovery: float                     # P(found | missed one 30-fps frame before): how long a miss lasts
     height_edges: tuple[float, ...]     # hands: inner edges of wrist_height bins ... (empty: detection ignores the pose)
-    height_factor: tuple[float, ...]    # ... and the found rate in each bin over the part's overall rate
+    height_factor: tuple[float, ...]    # ... and the factor on the distance's rate in each bin
     facing_edges: tuple[float, ...]     # hands: inner edges of bins of |facing| (rad, PersonObservation.facing) ...
-    facing_factor: tuple[float, ...]    # ... and the found rate in each over the overall rate (empty: not fitted)
+    facing_factor: tuple[float, ...]    # ... and the factor in each (empty: not fitted)
     span_edges: tuple[float, ...]       # hands: inner edges of bins of hand_span (a hand seen small is missed) ...
-    span_factor: tuple[float, ...]      # ... and its factor in each (the three factors are fitted jointly)
+    span_factor: tuple[float, ...]      # ... and the factor in each; the three multiply, capped at 1
     dof: float                          # each axis of the error: Student-t with this many degrees of freedom ...
     scale_log: tuple[float, float]      # ... and scale exp(c0 + c1 log(d / REFERENCE_DISTANCE)) px
     ar1: float                          # lag-one correlation at 30 fps of the error's normal scores
