@@ -470,6 +470,12 @@ def detection_by_distance(pairs: dict) -> dict[str, list[float | None]]:
     return out
 
 
+def _hands_in_view(pairs: dict):
+    """(row of ``found``, side, frames on which that hand is at least half in frame and the body was found)."""
+    for row, side in ((3, "left"), (4, "right")):
+        yield row, side, (pairs["in_frame"][:, _ROW_SLICES[FOUND_ROWS[row]]].mean(1) >= 0.5) & pairs["found"][:, 0]
+
+
 def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
     """Fraction of in-frame hands found (on frames whose body was found) per bin of ``by``: the wrist's height on
     the torso (``HEIGHT_EDGES``), the torso's |facing| (``FACING_EDGES``) or the hand's span (``SPAN_EDGES``)."""
@@ -479,9 +485,7 @@ def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
         return [None] * (len(edges) + 1)
     hits = np.zeros(len(edges) + 1)
     seen = np.zeros(len(edges) + 1)
-    for row, side in ((3, "left"), (4, "right")):
-        sl = _ROW_SLICES[FOUND_ROWS[row]]
-        ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
+    for row, side, ok in _hands_in_view(pairs):
         value = facing if by == "facing" else {"height": wrist_height, "span": hand_span}[by](pairs["truth"], side)
         b = np.searchsorted(np.asarray(edges), value[ok], side="right")
         np.add.at(hits, b, pairs["found"][ok, row])
@@ -497,9 +501,7 @@ def clip_detection_histogram(pairs: dict, min_frames: int = 16) -> list[float]:
     bins of CLIP_RATE_EDGES (the last: every frame). Holistic mostly finds a hand throughout or loses it for long;
     a sensor with the right per-frame rate but independent misses fills the middle bins instead."""
     rates = []
-    for row, side in ((3, "left"), (4, "right")):
-        sl = _ROW_SLICES[FOUND_ROWS[row]]
-        ok = (pairs["in_frame"][:, sl].mean(1) >= 0.5) & pairs["found"][:, 0]
+    for row, _, ok in _hands_in_view(pairs):
         for clip in np.unique(pairs["clip"]):
             m = ok & (pairs["clip"] == clip)
             if m.sum() >= min_frames:

@@ -21,4 +21,8 @@ def test_the_cpu_is_named_with_its_family_and_the_vector_units_that_decide_preci
 
 def test_without_cpuinfo_the_platform_names_the_processor(monkeypatch):
     monkeypatch.setattr(machine, "_cpuinfo", lambda: [])
-    assert machine.cpu_model()
+    monkeypatch.setattr(machine.platform, "processor", lambda: "Zen 2")
+    assert machine.cpu_model() == "Zen 2"
+    monkeypatch.setattr(machine.platform, "processor", lambda: "")
+    monkeypatch.setattr(machine.platform, "machine", lambda: "x86_64")
+    assert machine.cpu_model() == "x86_64"
