@@ -11,7 +11,8 @@
    - detection: P(found | part in frame, d) per 0.5 m distance bin (for parts other than the body, among
      frames whose body was found), the rate when the part is out of frame, the per-frame loss hazard
      P(missed | found a frame before) and recovery P(found | missed a frame before); the sampler is a
-     two-state chain with the recovery and the binned rate as its stationary rate; for hands, the rate is also
+     chain with the binned rate as its stationary rate; for hands, one-frame flickers, how long a loss lasts and
+     a person's trial-long offset of the rate are fitted by simulation (``sim.miss_dynamics``); the rate is also
      scaled per bin of the wrist's height on the torso (``sim.sensors.wrist_height``; ``HEIGHT_EDGES``), of how
      far the torso is turned from the camera (``PersonObservation.facing``; ``FACING_EDGES``) and of how large the
      hand looks (``sim.sensors.hand_span``; ``SPAN_EDGES``), the three factors fitted jointly (``fit_factors``);
@@ -45,8 +46,9 @@ import numpy as np
 
 from sg.core import skeleton as sk
 from sg.core.types import ALL_CLASSES
-from sim.sensors import (DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, hand_span,
-                         validate_fit, wrist_height)
+from sim.miss_dynamics import CLIP_RATE_EDGES, fit_miss_dynamics, miss_statistics, series_from_pairs
+from sim.sensors import (DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, detection_rate,
+                         hand_span, validate_fit, wrist_height)
 
 GESTURES = ALL_CLASSES            # every gesture: a hand at the face (phone, scratch, salute) is missed more often
 DISTANCES = (1.5, 4.0)             # metres, drawn uniformly
@@ -358,6 +360,18 @@ def fit_pairs(pairs: dict, seed: int = 0) -> tuple[dict, dict]:
             for name in ("height", "facing", "span"):
                 if name in factors:
                     detection.update({f"{name}_edges": list(covariates[name][1]), f"{name}_factor": factors[name]})
+            # how long misses last and how a person's rate varies, by simulation on the rates just fitted
+            rates = {}
+            for row, sl in rows:
+                side = ("left", "right")[row - 3]
+                values = {"height": wrist_height(pairs["truth"], side), "span": hand_span(pairs["truth"], side),
+                          "facing": facing}
+                inside = detection_rate(dist, centres, rate, [(covariates[k][1], factors[k], values[k]) for k in factors])
+                rates[row] = np.where(pairs["in_frame"][:, sl].mean(1) >= 0.5, inside, detection["out_of_frame"])
+            misses = fit_miss_dynamics(hand_series(pairs, rates), seed)
+            detection.update(recovery_measured=detection["recovery"],
+                             **{k: misses[k] for k in ("recovery", "flicker_share", "person_sigma", "person_shared")},
+                             miss_fit={k: misses[k] for k in ("objective", "observed", "fitted")})
         # error: both axes of every valid point, a seeded subsample for the t fit
         comps, cd, mags, confs = [], [], [], []
         z_all = []
@@ -446,8 +460,11 @@ def fit_document(pairs: dict, command: str, seed: int = 0) -> dict:
                       "distance_m": [round(float(pairs["distance"].min()), 3), round(float(pairs["distance"].max()), 3)]},
            "reference_distance_m": REFERENCE_DISTANCE, "fps": 30.0,
            "model": ("detection: P(found | >= half the part in frame, and the body found) = rate interpolated over "
-                     "distance_m, else out_of_frame; a two-state chain per 30-fps frame: P(found | missed before) = "
-                     "recovery, its stationary rate the binned rate. error px: exp(c0 + c1 log(d / 2.5)) * (point_bias "
+                     "distance_m (hands: times the height, facing and span factors), else out_of_frame; a chain per 30-fps "
+                     "frame (sim.sensors.detection_step): a miss lasts one frame with probability flicker_share, else "
+                     "it is a loss that ends with probability recovery per frame, the stationary rate being the rate "
+                     "moved by the person's trial-long probit offset of spread person_sigma (person_rate; the hands "
+                     "share person_shared of it). recovery_measured: P(found | missed before), as counted. error px: exp(c0 + c1 log(d / 2.5)) * (point_bias "
                      "+ Student-t(dof) per axis), the t drawn from AR(1) ar1 normal scores (a Gaussian copula) whose "
                      "innovations the part's points share by the fraction shared; "
                      "occluded points x occluded_sigma_mult. confidence: mean + std * N(0,1) of the bin of |error| "
@@ -493,23 +510,24 @@ def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
     return [float(h / n) if n else None for h, n in zip(hits, seen)]
 
 
-CLIP_RATE_EDGES = (0.1, 0.5, 0.9, 1.0)   # a clip's found fraction of one hand: < 0.1, 0.1-0.5, 0.5-0.9, 0.9-1, all
+def hand_series(pairs: dict, rates: dict[int, np.ndarray] | None = None):
+    """The pairs' per-(clip, hand) series for ``sim.miss_dynamics`` (rates per hand row, or none)."""
+    return series_from_pairs(pairs, {row: (pairs["in_frame"][:, _ROW_SLICES[FOUND_ROWS[row]]].mean(1) >= 0.5)
+                                     for row in (3, 4)}, rates)
 
 
-def clip_detection_histogram(pairs: dict, min_frames: int = 16) -> list[float]:
+def hand_misses(pairs: dict) -> dict:
+    """``sim.miss_dynamics.miss_statistics`` of the pairs' hands: clip histogram, miss runs, left-right correlation."""
+    s = hand_series(pairs)
+    out = miss_statistics(s.found, s.mask, s.clip)
+    return {k: (np.round(v, 4).tolist() if isinstance(v, np.ndarray) else v) for k, v in out.items()}
+
+
+def clip_detection_histogram(pairs: dict) -> list[float]:
     """Share of (clip, hand) pairs by the fraction of the clip's frames in which the in-frame hand was found, in the
     bins of CLIP_RATE_EDGES (the last: every frame). Holistic mostly finds a hand throughout or loses it for long;
     a sensor with the right per-frame rate but independent misses fills the middle bins instead."""
-    rates = []
-    for row, _, ok in _hands_in_view(pairs):
-        for clip in np.unique(pairs["clip"]):
-            m = ok & (pairs["clip"] == clip)
-            if m.sum() >= min_frames:
-                rates.append(float(pairs["found"][m, row].mean()))
-    if not rates:
-        return [0.0] * (len(CLIP_RATE_EDGES) + 1)
-    b = np.searchsorted(CLIP_RATE_EDGES, np.asarray(rates), side="right")
-    return [round(float(np.mean(b == k)), 4) for k in range(len(CLIP_RATE_EDGES) + 1)]
+    return hand_misses(pairs)["clip_histogram"]
 
 
 def compare(pixels: dict, fitted: dict) -> dict:
@@ -525,8 +543,7 @@ def compare(pixels: dict, fitted: dict) -> dict:
                                         "fitted": hand_detection_by(fitted, "facing")},
            "hand_detection_by_span": {"edges": list(SPAN_EDGES), "pixels": hand_detection_by(pixels, "span"),
                                       "fitted": hand_detection_by(fitted, "span")},
-           "hand_detection_per_clip": {"pixels": clip_detection_histogram(pixels),
-                                       "fitted": clip_detection_histogram(fitted)}}
+           "hand_misses": {"pixels": hand_misses(pixels), "fitted": hand_misses(fitted)}}
     for part in FIT_PARTS:
         a, _ = part_errors(pixels, part)
         b, _ = part_errors(fitted, part)
@@ -638,19 +655,27 @@ def _report_md(report: dict) -> str:
         lines += ["", f"## Hand detection by {title}; pixels / fitted)", "",
                   "| " + " | ".join(names) + " |", "|" + "---|" * len(names),
                   "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(hd["pixels"], hd["fitted"])) + " |"]
-    hc = c.get("hand_detection_per_clip")
-    if hc:
+    hm = c.get("hand_misses")
+    if hm:
+        px, ft = hm["pixels"], hm["fitted"]
         lines += ["", "## Clips by the share of their frames in which a hand was found (pixels / fitted)", "",
                   "| < 0.1 | 0.1-0.5 | 0.5-0.9 | 0.9-1 | every frame |", "|---|---|---|---|---|",
-                  "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(hc["pixels"], hc["fitted"])) + " |"]
-    lines += ["", "## Fitted parameters", "", "| part | found rate per bin | out of frame | loss hazard | recovery | dof | "
-              "scale at 2.5 m px | scale exponent | AR(1) | shared |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(px["clip_histogram"], ft["clip_histogram"]))
+                  + " |", "", "## Runs of hand misses per (clip, hand), by length in frames (pixels / fitted)", "",
+                  "| 1 | 2 | 3 | 4-7 | 8-15 | 16+ | still missed at the clip's end | left-right correlation of clip rates |",
+                  "|---|---|---|---|---|---|---|---|",
+                  "| " + " | ".join(f"{fmt(a)} / {fmt(b)}" for a, b in zip(px["runs"], ft["runs"]))
+                  + f" | {fmt(px['left_right'])} / {fmt(ft['left_right'])} |"]
+    lines += ["", "## Fitted parameters", "", "| part | found rate per bin | out of frame | loss hazard | recovery "
+              "| flickers | person spread (hands shared) | dof | "
+              "scale at 2.5 m px | scale exponent | AR(1) | shared |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for part in FIT_PARTS:
         p = fit["parts"][part]
         dd, e = p["detection"], p["error"]
         rates = " ".join(f"{r:.2f}" for r in dd["rate"])
         lines.append(f"| {part} | {rates} | {dd['out_of_frame']:.2f} | {dd['loss_hazard']:.3f} | "
-                     f"{dd['recovery']:.2f} | "
+                     f"{dd['recovery']:.3f} | {dd.get('flicker_share', 0.0):.2f} | {dd.get('person_sigma', 0.0):.2f} "
+                     f"({dd.get('person_shared', 0.0):.1f}) | "
                      f"{e['dof']:.1f} | {math.exp(e['scale_log'][0]):.2f} | {e['scale_log'][1]:.2f} | {e['ar1']:.2f} | "
                      f"{e.get('shared', 0.0):.2f} |"
                      + (" (body's)" if "borrowed_from" in e else ""))

@@ -23,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.special import ndtr, stdtrit
+from scipy.special import ndtr, ndtri, stdtrit
 
 from sg.core import skeleton as sk
 from sg.core.assets import ASSETS
@@ -88,6 +88,46 @@ def hand_span(uv: np.ndarray, side: str) -> np.ndarray:
     return diag / np.maximum(np.linalg.norm(shoulders - hips, axis=-1), 1.0)
 
 
+# A part's detection chain in a frame: found, missed for this frame only (a flicker), or lost until it recovers.
+FOUND, FLICKER, LOST = 0, 1, 2
+NOT_STARTED = -1   # the chain's state before a person's first frame (or after a gap in their frames)
+
+
+def person_rate(p, z, sigma):
+    """Detection rates p moved by a person's trial-long probit offsets z ~ N(0, 1) of spread sigma (vectorised).
+
+    The mean over z is p again, so the fitted rates hold on average; sigma 0 returns p as it is. Holistic finds
+    some people's hands in every frame and loses others' for most of a clip, which no per-frame rate gives.
+    """
+    p, z, sigma = (np.asarray(a, np.float64) for a in (p, z, sigma))
+    moved = ndtr(ndtri(np.clip(p, 1e-9, 1 - 1e-9)) * np.sqrt(1.0 + sigma ** 2) + sigma * z)
+    return np.where((sigma > 0) & (p > 0) & (p < 1), moved, p)
+
+
+def detection_step(p, state, u, flicker, recovery) -> np.ndarray:
+    """Next states of detection chains (vectorised) from this frame's rate p, the previous state and a uniform u each.
+
+    A miss lasts one frame with probability ``flicker``, else it is a loss that ends with probability ``recovery``
+    per frame. The hazard of a miss is set so that each chain finds its part p of the time; a rate too low for
+    that mean miss length shortens the losses instead. ``flicker`` 0 is the two-state chain of older fits.
+    """
+    p, state, u, flicker, recovery = np.broadcast_arrays(
+        np.asarray(p, np.float64), np.asarray(state), np.asarray(u, np.float64),
+        np.asarray(flicker, np.float64), np.asarray(recovery, np.float64))
+    odds = (1.0 - p) / np.maximum(p, 1e-12)
+    mean_miss = flicker + (1.0 - flicker) / np.maximum(recovery, 1e-12)
+    hazard = odds / mean_miss
+    low = hazard > 1.0
+    back = np.where(low, (1.0 - flicker) / np.maximum(odds - flicker, 1e-12), recovery)
+    hazard = np.minimum(hazard, 1.0)
+    flicker_share = (1.0 - p) * flicker / np.maximum(np.where(low, odds, mean_miss), 1e-12)   # of first frames
+    first = np.where(u < p, FOUND, np.where(u < p + flicker_share, FLICKER, LOST))
+    after_found = np.where(u < 1.0 - hazard, FOUND, np.where(u < 1.0 - hazard + hazard * flicker, FLICKER, LOST))
+    after_lost = np.where(u < back, FOUND, LOST)
+    out = np.select([state == FOUND, state == FLICKER, state == LOST], [after_found, FOUND, after_lost], first)
+    return np.where(p >= 1.0, FOUND, np.where(p <= 0.0, LOST, out)).astype(np.int8)
+
+
 def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) -> np.ndarray:
     """(133, 2) standard normal errors whose points share ``shared[r]`` of their variance within each row of _FIT_ROWS.
 
@@ -99,6 +139,19 @@ def _part_correlated(own: np.ndarray, common: np.ndarray, shared: np.ndarray) ->
     return out
 
 
+def detection_rate(d, distance_m, rate, factors):
+    """P(found) at distances d (rate interpolated over distance_m) times, for each (edges, factor, values) of
+    ``factors``, the factor of each value's bin, capped at 1; vectorised over d and the values. A factor without
+    edges or values (None), or a value that is not finite, leaves the rate as it is."""
+    p = np.interp(d, distance_m, rate)
+    for edges, factor, value in factors:
+        if len(edges) and value is not None:
+            v = np.asarray(value, np.float64)
+            ok = np.isfinite(v)
+            p = p * np.where(ok, np.asarray(factor)[np.searchsorted(edges, np.where(ok, v, 0.0), side="right")], 1.0)
+    return np.minimum(p, 1.0)
+
+
 @dataclass(frozen=True)
 class PartFit:
     """One part's fitted detection, 2-D error and confidence (distances d in metres, errors in pixels)."""
@@ -107,7 +160,10 @@ class PartFit:
     detect_rate: tuple[float, ...]      # binned: linear between these distances (m), constant beyond them
     detect_out_of_frame: float          # P(found) when less than half the part is in frame
     loss_hazard: float                  # P(missed | found one 30-fps frame before), as measured (reported)
-    recovery: float                     # P(found | missed one 30-fps frame before): how long a miss lasts
+    recovery: float                     # P(found | lost one 30-fps frame before): how long a loss lasts
+    flicker_share: float                # share of misses that last one frame only (the rest are losses)
+    person_sigma: float                 # spread of a person's trial-long probit offset of the rate (person_rate) ...
+    person_shared: float                # ... and the share of its variance the two hands have in common
     height_edges: tuple[float, ...]     # hands: inner edges of wrist_height bins ... (empty: detection ignores the pose)
     height_factor: tuple[float, ...]    # ... and the factor on the distance's rate in each bin
     facing_edges: tuple[float, ...]     # hands: inner edges of bins of |facing| (rad, PersonObservation.facing) ...
@@ -129,13 +185,10 @@ class PartFit:
                  span: float | None = None) -> float:
         """Probability of finding the part in frame at distance d (for a hand: its wrist at ``height``, the torso
         turned ``facing`` rad from the camera, the hand looking ``span`` large)."""
-        p = float(np.interp(d, self.detect_distance, self.detect_rate))
-        for edges, factor, value in ((self.height_edges, self.height_factor, height),
+        return float(detection_rate(d, self.detect_distance, self.detect_rate,
+                                    ((self.height_edges, self.height_factor, height),
                                      (self.facing_edges, self.facing_factor, None if facing is None else abs(facing)),
-                                     (self.span_edges, self.span_factor, span)):
-            if edges and value is not None and math.isfinite(value):
-                p *= factor[int(np.searchsorted(edges, value, side="right"))]
-        return min(p, 1.0)
+                                     (self.span_edges, self.span_factor, span))))
 
     def scale(self, d: float) -> float:
         """Student-t scale of each axis of the error at distance d, pixels."""
@@ -191,6 +244,13 @@ def _factor_bins(where: str, det: dict, name: str) -> dict:
             f"{name}_factor": _numbers(where, det, f"{name}_factor", len(edges) + 1, 0.0, 100.0)}
 
 
+def _miss_dynamics(where: str, det: dict) -> dict:
+    """Flickers and a person's offset of the rate; older fits lack them: every miss a loss, one rate for everyone."""
+    return {"flicker_share": _number(where, det, "flicker_share", 0.0, 1.0) if "flicker_share" in det else 0.0,
+            "person_sigma": _number(where, det, "person_sigma", 0.0, 10.0) if "person_sigma" in det else 0.0,
+            "person_shared": _number(where, det, "person_shared", 0.0, 1.0) if "person_shared" in det else 0.0}
+
+
 def validate_fit(data, path: str = "<fit>") -> SensorFit:
     """A parsed fit file -> ``SensorFit``; SensorError naming the file and the field otherwise."""
     if not isinstance(data, dict) or data.get("format") != FIT_FORMAT:
@@ -218,6 +278,7 @@ def validate_fit(data, path: str = "<fit>") -> SensorFit:
             detect_out_of_frame=_number(f"{where}.detection", det, "out_of_frame", 0.0, 1.0),
             loss_hazard=_number(f"{where}.detection", det, "loss_hazard", 0.0, 1.0),
             recovery=_number(f"{where}.detection", det, "recovery", 0.0, 1.0),
+            **_miss_dynamics(f"{where}.detection", det),
             **_factor_bins(f"{where}.detection", det, "height"),
             **_factor_bins(f"{where}.detection", det, "facing"),
             **_factor_bins(f"{where}.detection", det, "span"),
@@ -488,12 +549,15 @@ class ProjectedPoseSensor:
             raise SensorError(f"ProjectedPoseSensor.mode: unknown mode {mode!r}; known: {', '.join(SENSING_MODES)}")
         self._world, self.noise, self.mode = world, noise, mode
         self.rng = np.random.default_rng(seed)
-        # Per person, the last frame's state: (t, uv) for the modelled noise; (t, normal scores, found) for the fitted.
+        # Per person, the last frame's state: (t, uv) for the modelled noise; (t, normal scores, detection chains)
+        # for the fitted, and each person's offsets of the detection rates, drawn once until the next reset.
         self._prev: dict[int, tuple] = {}
+        self._offsets: dict[int, np.ndarray] = {}
 
     def reset(self, seed: int | None = None) -> None:
         """Forget motion history; reseed when given a seed."""
         self._prev.clear()
+        self._offsets.clear()
         if seed is not None:
             self.rng = np.random.default_rng(seed)
 
@@ -573,20 +637,20 @@ class ProjectedPoseSensor:
         state = self._prev.get(i)
         if state is not None and not 0 < t - state[0] < 0.2:   # a gap: the estimator starts afresh
             state = None
-        own = np.zeros(len(_FIT_ROWS), dtype=bool)   # each part's chain (before the body's veto below)
         u = rng.random(len(_FIT_ROWS))
+        p = np.empty(len(_FIT_ROWS))
         for r, (sl, part) in enumerate(_FIT_ROWS):
             pf = fit.parts[part]
             side = ("left", "right")[r - 3] if r >= 3 else None
             height = float(wrist_height(ob.uv, side)) if side else None
             span = float(hand_span(ob.uv, side)) if side else None
-            p = pf.detect_p(d, height, ob.facing, span) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
-            if state is None or p <= 0.0 or p >= 1.0:
-                q = p
-            else:   # a two-state Markov chain: misses end at the fitted recovery rate, found p of the time
-                back = min(pf.recovery, p / (1.0 - p))
-                q = 1.0 - back * (1.0 - p) / p if state[2][r] else back
-            own[r] = u[r] < q
+            p[r] = pf.detect_p(d, height, ob.facing, span) if ob.in_frame[sl].mean() >= 0.5 else pf.detect_out_of_frame
+        rows = [fit.parts[part] for _, part in _FIT_ROWS]
+        sigma = np.array([pf.person_sigma for pf in rows])
+        p = person_rate(p, self._person_offsets(i, rows), sigma)
+        chain = detection_step(p, NOT_STARTED if state is None else state[2], u,
+                               [pf.flicker_share for pf in rows], [pf.recovery for pf in rows])
+        own = chain == FOUND   # each part's chain (before the body's veto below)
         found = own if own[0] else np.zeros_like(own)   # Holistic finds hands and face only on a pose it found
         rho = np.array([fit.parts[part].ar1 for _, part in _FIT_ROWS])
         eps = _part_correlated(rng.normal(0, 1, (sk.NUM_WHOLEBODY, 2)), rng.normal(0, 1, (len(_FIT_ROWS), 2)),
@@ -597,7 +661,7 @@ class ProjectedPoseSensor:
             for (sl, _), rr in zip(_FIT_ROWS, rho):
                 r_pt[sl] = rr
             z = r_pt[:, None] * state[1] + np.sqrt(1.0 - r_pt ** 2)[:, None] * eps
-        self._prev[i] = (t, z, own)
+        self._prev[i] = (t, z, chain)
         # Each axis: the point's offset plus a Student-t with the fitted dof, times the scale at d; the t comes from
         # the AR(1) normal scores through the t quantile (a Gaussian copula), so the marginal stays exactly t.
         err = np.empty((sk.NUM_WHOLEBODY, 2))
@@ -635,6 +699,18 @@ class ProjectedPoseSensor:
             if not found[r]:
                 lost[sl] = np.nan
         return nan_to_frame(lost, conf, (w, h)).astype(np.float64)
+
+    def _person_offsets(self, i: int, rows: Sequence[PartFit]) -> np.ndarray:
+        """Person i's probit offsets of the detection rates, one per row of _FIT_ROWS, drawn on their first frame;
+        the two hands share ``person_shared`` of theirs. Zeros, and no draw, for a fit without a person spread."""
+        if i not in self._offsets:
+            z = np.zeros(len(_FIT_ROWS))
+            if any(pf.person_sigma > 0 for pf in rows):
+                z = self.rng.normal(0, 1, len(_FIT_ROWS))
+                shared = rows[3].person_shared
+                z[3:5] = math.sqrt(1.0 - shared) * z[3:5] + math.sqrt(shared) * self.rng.normal()
+            self._offsets[i] = z
+        return self._offsets[i]
 
     def _spurious(self, track: Track, size: tuple[int, int]) -> PersonPose:
         """What a whole-body estimator returns on a box with nobody in it: scattered, low-confidence points."""

@@ -74,6 +74,8 @@ def test_the_fit_recovers_known_parameters():
     assert det["rate"][0] > det["rate"][-1] + 0.4
     assert min(fit["parts"]["body"]["detection"]["rate"]) > 0.99   # always found
     assert fit["hands"]["swap_rate"] == pytest.approx(TRUE["swap"] / 2, abs=0.015)   # left hands only: half the hand-frames
+    # misses drawn frame by frame, one rate for every clip at a distance: little spread between people is fitted
+    assert det["person_sigma"] < 1.0 and det["miss_fit"]["observed"]["series"] == 120
     conf = fit["parts"]["body"]["confidence"]
     assert conf["mean"][0] > conf["mean"][-1]                 # confidence falls with the error bin ...
     lo = conf["edges_px"][0] / 2
@@ -276,7 +278,8 @@ def _fit_file(tmp_path, name="fit.json", scale=2.0, rate=1.0, **edit):
     doc = fit_document(_synthetic_pairs(clips=8, frames=10), "tests")
     for part in FIT_PARTS:
         det = doc["parts"][part]["detection"]
-        det.update(rate=[rate] * len(det["distance_m"]), out_of_frame=rate, loss_hazard=0.0, recovery=1.0)
+        det.update(rate=[rate] * len(det["distance_m"]), out_of_frame=rate, loss_hazard=0.0, recovery=1.0,
+                   flicker_share=0.0, person_sigma=0.0, person_shared=0.0)
         det.update({k: [1.0] * len(v) for k, v in det.items() if k.endswith("_factor")})   # no pose effect unless edited
         doc["parts"][part]["error"].update(dof=50.0, scale_log=[math.log(scale), 0.0], ar1=0.0,
                                            point_bias=[[0.0, 0.0]] * len(doc["parts"][part]["error"]["point_bias"]))
@@ -385,3 +388,44 @@ def test_the_world_loads_the_shipped_fit_by_default_and_modelled_noise_on_reques
         assert world.pose_estimator.noise.fit.path.endswith("own.json")
     with World(WorldConfig(noise=own, noise_model="modelled", **small)) as world:   # modelled: no fit at all
         assert world.pose_estimator.noise.fit is None
+
+
+def _trial_found_shares(noise, recording, trials=12, frames=15):
+    from sim.world import PersonSpec, World, WorldConfig
+
+    shares = []
+    with World(WorldConfig(noise=noise, robot_dynamics=False, lidar=None, max_people=1), seed=3) as world:
+        for trial in range(trials):
+            world.reset([PersonSpec(recording, 2.5, 0.0)], seed=100 + trial)
+            conf = []
+            for _ in range(frames):
+                world.step()
+                conf.append(world.pose_estimator.pose_of(0).keypoints[[sk.LEFT_HAND.start, sk.RIGHT_HAND.start], 2])
+            shares.append((np.array(conf) > 0).mean(0))
+    return np.array(shares)
+
+
+def test_the_fitted_sensor_loses_some_peoples_hands_for_the_whole_trial(tmp_path, standing_recording):
+    def fit_with(name, sigma):
+        path = _fit_file(tmp_path, name, parts__hands__detection__person_sigma=sigma,
+                         parts__hands__detection__person_shared=1.0)
+        doc = json.loads(path.read_text())
+        doc["parts"]["hands"]["detection"]["rate"] = [0.5] * len(doc["parts"]["hands"]["detection"]["rate"])
+        path.write_text(json.dumps(doc))
+        return PoseNoiseConfig.from_fit(path)
+
+    spread = _trial_found_shares(fit_with("spread.json", 4.0), standing_recording)
+    same = _trial_found_shares(fit_with("same.json", 0.0), standing_recording)
+    assert spread.mean() == pytest.approx(0.5, abs=0.25) and same.mean() == pytest.approx(0.5, abs=0.15)
+    assert spread[:, 0].std() > 0.3 > 0.2 > same[:, 0].std()        # people differ; frames of one trial hardly
+    assert np.corrcoef(spread.T)[0, 1] > 0.8                          # the two hands share the offset
+
+
+def test_older_fits_load_without_flickers_or_a_persons_offset_and_bad_ones_name_the_field(tmp_path):
+    older = load_fit(_fit_file(tmp_path, "older.json", parts__hands__detection__flicker_share=None,
+                               parts__hands__detection__person_sigma=None, parts__hands__detection__person_shared=None))
+    hands = older.parts[3]
+    assert (hands.flicker_share, hands.person_sigma, hands.person_shared) == (0.0, 0.0, 0.0)
+    bad = _fit_file(tmp_path, "bad.json", parts__hands__detection__flicker_share=1.5)
+    with pytest.raises(SensorError, match=r"bad\.json: parts\.hands\.detection: field 'flicker_share'"):
+        load_fit(bad)
