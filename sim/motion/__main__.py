@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 import zlib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +44,18 @@ def _positive_int(value: str) -> int:
     return number
 
 
+def _scale(value: str) -> float:
+    number = float(value)
+    if not 0.25 <= number <= 4.0:
+        raise argparse.ArgumentTypeError(f"must be in 0.25..4, got {value}")
+    return number
+
+
 def _build(args: argparse.Namespace) -> int:
-    people = make_pool(args.pool, args.participants)
+    # Tempo and amplitude scaled past the pool's spread (lognormal, sigma 0.13 and 0.12) make people who move
+    # slower, faster, smaller or larger than any the recognizer trained on, through the generator's own timing.
+    people = [replace(p, tempo=p.tempo * args.tempo_scale, amplitude=p.amplitude * args.amplitude_scale)
+              for p in make_pool(args.pool, args.participants)]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -61,6 +72,7 @@ def _build(args: argparse.Namespace) -> int:
     manifest = {
         "format": "sg-recording-set/1", "pool": args.pool, "fps": args.fps, "takes": args.takes,
         "styles": args.styles, "hands": args.hands,
+        "tempo_scale": args.tempo_scale, "amplitude_scale": args.amplitude_scale,
         "gestures": list(args.gestures),
         "participants": [{"participant_id": p.participant_id, **p.as_meta()} for p in people],
         "recordings": files,
@@ -139,6 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--hands", choices=HAND_SOURCES, default="measured",
                        help="measured: the generator's hands; forearm / hand-frame: the relaxed template a finger-less "
                             "capture rig gives (sim.motion.capture); mixed: one of the three per take")
+    build.add_argument("--tempo-scale", type=_scale, default=1.0,
+                       help="multiply every participant's tempo (>1 faster: shorter phases, quicker waves)")
+    build.add_argument("--amplitude-scale", type=_scale, default=1.0,
+                       help="multiply every participant's gesture amplitude (>1 larger excursions)")
     progress_flags(build)
     build.set_defaults(func=_build)
 

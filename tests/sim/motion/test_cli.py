@@ -33,6 +33,22 @@ def test_build_writes_finger_less_held_out_style_takes(tmp_path):
     assert rec.meta["hands"].startswith("posed from the wrist (forearm)")
 
 
+def test_build_makes_people_slower_or_faster_than_the_pool(tmp_path):
+    strokes = {}
+    for scale in ("0.6", "1.6"):
+        out = tmp_path / scale
+        assert main(["build", "--pool", "heldout", "--out", str(out), "--takes", "1", "--gestures", "stop",
+                     "--participants", "1", "--tempo-scale", scale, "--quiet"]) == 0
+        manifest = json.loads((out / "manifest.json").read_text())
+        assert manifest["tempo_scale"] == float(scale) and manifest["amplitude_scale"] == 1.0
+        rec = load_recording(out / manifest["recordings"][0]["path"])
+        onset = rec.meta["segments"]["onset"]
+        strokes[scale] = onset[1] - onset[0]
+    assert strokes["0.6"] / strokes["1.6"] == pytest.approx(1.6 / 0.6, rel=0.02)   # the raise lasts 1 / tempo
+    with pytest.raises(SystemExit):
+        main(["build", "--pool", "lab", "--out", str(tmp_path / "x"), "--tempo-scale", "9"])
+
+
 def test_sheet_writes_a_png(tmp_path):
     out = tmp_path / "sheet.png"
     assert main(["sheet", "--out", str(out), "--participants", "2", "--gestures", "salute,phone_call"]) == 0
