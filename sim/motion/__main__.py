@@ -22,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sg.core.io import atomic_write_json, atomic_write_text
-from sim.motion.capture import HAND_SOURCES, fingerless, pick_hands
+from sim.motion.capture import HAND_SOURCES, fingerless, pick_hands, tracker_jitter
 from sim.motion.gestures import GESTURES, perform
 from sim.motion.participants import POOL_SIZES, make_pool
 from sim.motion.recording import save_recording
@@ -51,6 +51,13 @@ def _scale(value: str) -> float:
     return number
 
 
+def _jitter_deg(value: str) -> float:
+    number = float(value)
+    if not 0.0 <= number <= 30.0:
+        raise argparse.ArgumentTypeError(f"must be in 0..30 degrees, got {value}")
+    return number
+
+
 def _build(args: argparse.Namespace) -> int:
     # Tempo and amplitude scaled past the pool's spread (lognormal, sigma 0.13 and 0.12) make people who move
     # slower, faster, smaller or larger than any the recognizer trained on, through the generator's own timing.
@@ -65,14 +72,14 @@ def _build(args: argparse.Namespace) -> int:
                    .generate_state(1)[0])
         styled = restyle(person, gesture, args.styles, seed)
         rec = perform(styled, gesture, take, lead_in_s=args.lead_in, tail_s=args.tail, fps=args.fps)
-        rec = fingerless(rec, pick_hands(args.hands, seed))
+        rec = tracker_jitter(fingerless(rec, pick_hands(args.hands, seed)), args.jitter_deg, seed)
         path = save_recording(out / person.participant_id / f"{gesture}_t{take:02d}.npz", rec)
         files.append({"path": str(path.relative_to(out)), "participant": person.participant_id, "label": gesture,
                       "take": take, "frames": rec.num_frames, "phases": rec.phases.tolist()})
     manifest = {
         "format": "sg-recording-set/1", "pool": args.pool, "fps": args.fps, "takes": args.takes,
         "styles": args.styles, "hands": args.hands,
-        "tempo_scale": args.tempo_scale, "amplitude_scale": args.amplitude_scale,
+        "tempo_scale": args.tempo_scale, "amplitude_scale": args.amplitude_scale, "jitter_deg": args.jitter_deg,
         "gestures": list(args.gestures),
         "participants": [{"participant_id": p.participant_id, **p.as_meta()} for p in people],
         "recordings": files,
@@ -155,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="multiply every participant's tempo (>1 faster: shorter phases, quicker waves)")
     build.add_argument("--amplitude-scale", type=_scale, default=1.0,
                        help="multiply every participant's gesture amplitude (>1 larger excursions)")
+    build.add_argument("--jitter-deg", type=_jitter_deg, default=0.0,
+                       help="a skeleton tracker's error (sim.motion.capture.tracker_jitter): each arm segment and the "
+                            "head turned by wandering rotations of this many degrees per axis (0: none)")
     progress_flags(build)
     build.set_defaults(func=_build)
 

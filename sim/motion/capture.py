@@ -13,6 +13,11 @@ for evaluation, with exactly the importers' template:
   and the palm's normal), as a BVH rig with a hand joint but no fingers records it.
 
 ``mixed`` (datasets only) draws one of measured / forearm / hand-frame per take from its seed.
+
+``tracker_jitter`` adds what a markerless skeleton tracker (a Kinect-like depth skeleton) adds to
+the motion it records: each arm segment and the head turn by small rotations that wander from
+frame to frame, so the wrists move by a few centimetres while the bones keep their lengths.
+Recorded files carry it before the robot's own sensor adds its noise.
 """
 
 from __future__ import annotations
@@ -75,4 +80,51 @@ def fingerless(rec: Recording, how: str) -> Recording:
             template = _hand_frame_template(points, side, stature)
         points[:, offset:offset + 21] = template
     meta = dict(rec.meta, hands=f"posed from the wrist ({how}): {HAND_TEMPLATE}")
+    return replace(rec, joints=points.astype(np.float32), meta=meta)
+
+
+TRACKER_AR1 = 0.8   # lag-one correlation at 30 fps of a tracker's angle errors (it smooths, so errors persist)
+_ARMS = ((sk.LEFT_SHOULDER, sk.LEFT_ELBOW, sk.LEFT_WRIST, sk.LEFT_HAND),
+         (sk.RIGHT_SHOULDER, sk.RIGHT_ELBOW, sk.RIGHT_WRIST, sk.RIGHT_HAND))
+_HEAD = np.r_[0:5, sk.FACE]   # nose, eyes, ears and the 68 face points
+
+
+def _wandering_rotations(rng: np.random.Generator, n: int, sigma_rad: float, rho: float) -> np.ndarray:
+    """(n, 3, 3) rotations whose rotation vectors are AR(1) N(0, sigma_rad^2) per axis, correlated rho frame to frame."""
+    from scipy.spatial.transform import Rotation
+
+    own = rng.normal(0.0, sigma_rad, (n, 3))
+    vec = np.empty_like(own)
+    vec[0] = own[0]
+    for k in range(1, n):
+        vec[k] = rho * vec[k - 1] + np.sqrt(1.0 - rho ** 2) * own[k]
+    return Rotation.from_rotvec(vec).as_matrix()
+
+
+def tracker_jitter(rec: Recording, sigma_deg: float, seed: int) -> Recording:
+    """``rec`` as a skeleton tracker records it: each arm's upper arm, forearm and hand, and the head, turned by
+    small wandering rotations (AR(1), ``sigma_deg`` per axis, TRACKER_AR1 at 30 fps) about their proximal joint.
+    Bones keep their lengths, so the recording stays valid; ``sigma_deg`` 0 returns ``rec``."""
+    if sigma_deg < 0:
+        raise ValueError(f"jitter: sigma_deg must be >= 0, got {sigma_deg}")
+    if sigma_deg == 0:
+        return rec
+    rng = np.random.default_rng([seed, 29])
+    points = np.asarray(rec.joints, np.float64).copy()
+    n = points.shape[0]
+    rho = TRACKER_AR1 ** (30.0 / float(rec.fps))
+    sigma = np.radians(sigma_deg)
+    for shoulder, elbow, wrist, hand in _ARMS:
+        r_upper, r_fore, r_hand = (_wandering_rotations(rng, n, sigma, rho) for _ in range(3))
+        r_fore = r_upper @ r_fore
+        r_hand = r_fore @ r_hand
+        s, e, w, h = points[:, shoulder], points[:, elbow], points[:, wrist], points[:, hand]
+        e_new = s + np.einsum("tij,tj->ti", r_upper, e - s)
+        w_new = e_new + np.einsum("tij,tj->ti", r_fore, w - e)
+        points[:, hand] = w_new[:, None] + np.einsum("tij,tkj->tki", r_hand, h - w[:, None])
+        points[:, elbow], points[:, wrist] = e_new, w_new
+    neck = 0.5 * (points[:, sk.LEFT_SHOULDER] + points[:, sk.RIGHT_SHOULDER])
+    r_head = _wandering_rotations(rng, n, sigma, rho)
+    points[:, _HEAD] = neck[:, None] + np.einsum("tij,tkj->tki", r_head, points[:, _HEAD] - neck[:, None])
+    meta = dict(rec.meta, tracker_jitter={"sigma_deg": sigma_deg, "ar1_30fps": TRACKER_AR1})
     return replace(rec, joints=points.astype(np.float32), meta=meta)

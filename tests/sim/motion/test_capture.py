@@ -69,3 +69,21 @@ def test_measured_is_the_take_itself_and_mixed_draws_from_the_seed(come_take):
         pick_hands("gloves", 0)
     with pytest.raises(ValueError, match="measured, forearm, hand-frame"):
         fingerless(come_take, "mixed")
+
+
+def test_a_trackers_jitter_turns_the_arms_and_head_and_keeps_every_bone(come_take):
+    from sim.motion.capture import tracker_jitter
+
+    out = tracker_jitter(come_take, 4.0, seed=4)
+    validate_recording(out)                                           # bones keep their lengths
+    err = np.linalg.norm((out.joints - come_take.joints).astype(np.float64), axis=-1)
+    assert 0.01 < np.median(err[:, sk.RIGHT_WRIST]) < 0.06            # a wrist off by centimetres
+    assert np.median(err[:, sk.RIGHT_ELBOW]) < np.median(err[:, sk.RIGHT_WRIST])
+    np.testing.assert_array_equal(err[:, [sk.LEFT_SHOULDER, sk.RIGHT_SHOULDER, sk.LEFT_HIP, 15, 16]], 0.0)
+    hand = out.joints[:, sk.RIGHT_HAND].astype(np.float64)
+    np.testing.assert_allclose(_shape(hand[0]), _shape(come_take.joints[0, sk.RIGHT_HAND].astype(np.float64)), atol=1e-5)
+    lag = np.corrcoef(err[1:, sk.RIGHT_WRIST], err[:-1, sk.RIGHT_WRIST])[0, 1]
+    assert lag > 0.5                                                  # the error persists over frames
+    assert out.meta["tracker_jitter"]["sigma_deg"] == 4.0
+    assert tracker_jitter(come_take, 0.0, seed=4) is come_take
+    np.testing.assert_array_equal(tracker_jitter(come_take, 4.0, seed=4).joints, out.joints)   # seeded
