@@ -46,7 +46,7 @@ import numpy as np
 
 from sg.core import skeleton as sk
 from sg.core.types import ALL_CLASSES
-from sim.miss_dynamics import CLIP_RATE_EDGES, fit_miss_dynamics, miss_statistics, series_from_pairs
+from sim.miss_dynamics import fit_miss_dynamics, miss_statistics, series_from_pairs
 from sim.sensors import (DEFAULT_FIT_PATH, FIT_FORMAT, FIT_PARTS, REFERENCE_DISTANCE, SensorError, detection_rate,
                          hand_span, validate_fit, wrist_height)
 
@@ -512,8 +512,7 @@ def hand_detection_by(pairs: dict, by: str) -> list[float | None]:
 
 def hand_series(pairs: dict, rates: dict[int, np.ndarray] | None = None):
     """The pairs' per-(clip, hand) series for ``sim.miss_dynamics`` (rates per hand row, or none)."""
-    return series_from_pairs(pairs, {row: (pairs["in_frame"][:, _ROW_SLICES[FOUND_ROWS[row]]].mean(1) >= 0.5)
-                                     for row in (3, 4)}, rates)
+    return series_from_pairs(pairs, {row: ok for row, _, ok in _hands_in_view(pairs)}, rates)
 
 
 def hand_misses(pairs: dict) -> dict:
@@ -525,7 +524,7 @@ def hand_misses(pairs: dict) -> dict:
 
 def clip_detection_histogram(pairs: dict) -> list[float]:
     """Share of (clip, hand) pairs by the fraction of the clip's frames in which the in-frame hand was found, in the
-    bins of CLIP_RATE_EDGES (the last: every frame). Holistic mostly finds a hand throughout or loses it for long;
+    bins of ``sim.miss_dynamics.CLIP_RATE_EDGES`` (the last: every frame). Holistic mostly finds a hand throughout or loses it for long;
     a sensor with the right per-frame rate but independent misses fills the middle bins instead."""
     return hand_misses(pairs)["clip_histogram"]
 
