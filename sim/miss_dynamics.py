@@ -2,7 +2,7 @@
 
 Holistic's hand misses come in two kinds, and its people in two kinds too. On the calibration's
 MediaPipe frames, half the runs of misses inside a clip last one frame (a flicker) and the rest last
-for many (a loss, recovering about 5% of frames); and a hand is found in every frame of most clips
+for many (a loss, ending about 7.5% of frames); and a hand is found in every frame of most clips
 but lost for most of others, more than a rate that depends on the pose alone gives. A two-state
 chain with the measured recovery fills the middle instead: clips found in half their frames.
 
