@@ -160,7 +160,8 @@ def test_each_track_gets_the_pose_of_the_person_it_covers(world, standing_record
         assert pose.track_id == track.track_id
         assert np.median(np.linalg.norm(pose.keypoints[:17, :2] - world.observation(i).uv[:17], axis=1)) < 10.0
         assert pose.distance == pytest.approx(world.observation(i).distance, rel=0.1)
-    assert set(vars(world.pose_estimator)) == {"_world", "noise", "mode", "rng", "_prev"}   # no side channel
+    # no side channel: the world, its settings, the random stream and the estimator's own per-person draws
+    assert set(vars(world.pose_estimator)) == {"_world", "noise", "mode", "rng", "_prev", "_offsets"}
 
 
 def test_face_angles_follow_the_head(world, standing_recording):
