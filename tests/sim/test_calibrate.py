@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 
@@ -274,8 +275,14 @@ def test_a_hand_the_fitted_sensor_misses_is_reported_at_its_wrist_as_the_pixel_p
             assert np.all(kp[sk.FACE, 2] > 0.0) and np.ptp(kp[sk.FACE, 0]) > 5.0    # a found part keeps its shape
 
 
+@functools.lru_cache(maxsize=1)
+def _base_fit_text() -> str:
+    """The fit of small synthetic pairs, made once: every _fit_file edits a fresh copy."""
+    return json.dumps(fit_document(_synthetic_pairs(clips=8, frames=10), "tests"))
+
+
 def _fit_file(tmp_path, name="fit.json", scale=2.0, rate=1.0, **edit):
-    doc = fit_document(_synthetic_pairs(clips=8, frames=10), "tests")
+    doc = json.loads(_base_fit_text())
     for part in FIT_PARTS:
         det = doc["parts"][part]["detection"]
         det.update(rate=[rate] * len(det["distance_m"]), out_of_frame=rate, loss_hazard=0.0, recovery=1.0,
